@@ -28,7 +28,10 @@ SO(3) surface conv (first layer) and graph conv (a later layer, soft and hard
 selection) with kNN searched on the rotated input; the plain 3D-GCN surface and graph
 conv (not equivariant by construction, for contrast); the VN feature propagation; the VN
 invariant layer; and the whole field (canonical coordinates and Sigma, both invariant;
-input also translated).
+input also translated), once with its camera-frame cloud (0.7 m away) cast to ``dtype``
+(``field``) and once passed in float64 to the ``dtype`` model (``field_input64``): in
+float32 the cloud's rounding at 0.7 m (6e-8 m, 1e-6 of the object's radius) is what the
+network amplifies, not its own arithmetic.
 """
 
 from __future__ import annotations
@@ -109,6 +112,7 @@ LAYERS = (
     "vn_linear", "vn_leaky_relu", "vn_batch_norm", "vn_max_pool", "vn_mean_pool",
     "pool_fps_knn", "so3_surface_conv", "so3_graph_conv_soft", "so3_graph_conv_hard",
     "gcn3d_surface_conv", "gcn3d_graph_conv", "vn_propagation", "vn_invariant", "field",
+    "field_input64",
 )  # fmt: skip
 
 
@@ -198,7 +202,7 @@ def build_cases(
                l=VNInvariant(hid, normalize_frame=True, batch_norm=_vn_bn(cfg))),
         {"x": (_vectors(B, hid, N, g), "vectors")}, ("out",), ("scalars",), False,
     )  # fmt: skip
-    if only is not None and "field" not in only:
+    if only is not None and not {"field", "field_input64"} & only:
         return {k: v for k, v in cases.items() if k in only}
     # The whole field on one object ~0.7 m in front of the camera, camera-frame units.
     field = ImplicitField(cfg).double()
@@ -214,6 +218,7 @@ def build_cases(
         {"points": (obj, "points"), "queries": (fq, "points")},
         ("coords", "cov"), ("scalars", "scalars"), True,
     )  # fmt: skip
+    cases["field_input64"] = cases["field"]  # the same, the cloud passed in float64
     return {k: v for k, v in cases.items() if only is None or k in only}
 
 
@@ -226,7 +231,10 @@ def measure(
     t0 = time.perf_counter()
     gen = torch.Generator().manual_seed(seed + 1)
     rots = random_rotations(num_random, gen, dtype=torch.float64)
-    common = dict(translation=translate, dtype=dtype, generator=gen)
+    # field_input64: the model in ``dtype``, the camera-frame cloud in float64 (the
+    # field centres it in float64 before the cast, as ImplicitField.forward documents)
+    in64 = torch.float64 if name == "field_input64" else None
+    common = dict(translation=translate, dtype=dtype, generator=gen, input_dtype=in64)
     rnd = equivariance_report(module, inputs, kinds, rotations=rots, **common)
     G = rotation_group(group, dtype=torch.float64)
     grp = equivariance_report(module, inputs, kinds, rotations=G, **common)

@@ -102,6 +102,33 @@ def test_whole_model_equivariance_fp32_eval_mode():
     assert float(rep.max_abs.max()) <= 1e-4
 
 
+@pytest.mark.slow
+def test_whole_model_equivariance_fp32_cpu_preset_icosahedral_with_float64_cloud():
+    # The cpu preset (512 points, U = 7, |G| = 60) in float32: a float32 camera-frame
+    # cloud 0.7 m away is rounded at 6e-8 m (1e-6 of the object's radius) and the
+    # network amplifies that to ~6e-4 (docs/performance.md); passing the cloud in float64
+    # (the field centres it before the cast) keeps the error under the 1e-4 bound. ~90 s.
+    cfg = field_preset("cpu")
+    net = ImplicitField(cfg).eval()
+    g = torch.Generator().manual_seed(0)
+    p = torch.randn(1, cfg.num_points, 3, generator=g, dtype=torch.float64)
+    p = p * torch.tensor([0.05, 0.035, 0.02], dtype=torch.float64)
+    p = p + torch.tensor([0.1, -0.05, 0.7], dtype=torch.float64)
+    q = p[:, :64] + 0.02 * torch.randn(1, 64, 3, generator=g, dtype=torch.float64)
+    rep = equivariance_report(
+        lambda points, queries: tuple(net(points, queries)[:2]),
+        {"points": (p, "points"), "queries": (q, "points")},
+        ["scalars", "scalars"],
+        rotations=rotation_group("I", dtype=torch.float64),
+        translation=True,
+        dtype=torch.float32,
+        input_dtype=torch.float64,
+        generator=torch.Generator().manual_seed(1),
+    )
+    assert rep.max_abs.shape == (60, 2)
+    assert float(rep.max_abs.max()) <= 1e-4
+
+
 def test_whole_model_equivariance_in_training_mode_up_to_batch_norm_rounding():
     # Batch statistics are invariant too, but dividing by a small per-channel batch std
     # amplifies rounding (at init ~1e-15 -> ~1e-8 over the layers); still far from O(1).

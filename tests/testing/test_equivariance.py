@@ -94,6 +94,28 @@ def test_fp32_evaluation_has_fp32_sized_error(generator):
     assert err64 < 1e-13 < 1e-8 < err32 < 1e-4
 
 
+def test_input_dtype_passes_float64_inputs_to_a_float32_module(generator):
+    seen = []
+
+    class M(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.w = torch.nn.Parameter(torch.ones(()))
+
+        def forward(self, p):
+            seen.append((p.dtype, self.w.dtype))
+            centred = p - p.mean(1, keepdim=True)  # in float64, then cast: as the field
+            return centred.to(self.w.dtype) * self.w
+
+    p = torch.randn(2, 50, 3, generator=generator, dtype=torch.float64) * 0.05 + 0.7
+    kw = dict(rotations="random", translation=True, dtype=torch.float32, generator=generator)
+    e64 = equivariance_report(M(), {"p": (p, "points")}, "vectors", input_dtype=torch.float64, **kw)
+    e32 = equivariance_report(M(), {"p": (p, "points")}, "vectors", **kw)
+    assert set(seen) == {(torch.float64, torch.float32), (torch.float32, torch.float32)}
+    # rounding a 0.7 m cloud in float32 costs ~6e-8 m; centring in float64 first does not
+    assert float(e64.max_abs.max()) < 1e-8 < float(e32.max_abs.max()) < 1e-5
+
+
 def test_bad_arguments():
     x = torch.zeros(1, 2, 3, 4)
     with pytest.raises(InputError, match="unknown kind"):

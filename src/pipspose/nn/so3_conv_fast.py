@@ -8,10 +8,10 @@ channel o,
 with ``T_{q,u,o}(m) = <F_m, R_q W_uo> = <R_q, M_uo(m)>`` (``M_uo(m) = sum_c f_mc w_uoc^T``,
 a 3x3 per point, so the feature term costs per point and not per pair; Eq. (sim)). The
 number of per-neighbour terms, ``E = B N K G U O``, is 2e9 at the paper's size, so the
-full tensor is never built: blocks of rows (points) x group elements, sized to stay in
-cache, are reduced over the neighbours at once, and only the index of the winning
-neighbour (one byte each) is kept. The backward pass recomputes the selected terms
-block by block from those indices, so memory stays ``O(B N G U O)`` bytes plus one
+full tensor is never built: blocks of a few rows (points) x all neighbours x the whole
+group, sized to stay in cache, are reduced over the neighbours at once, and only the
+index of the winning neighbour (one byte each) is kept. The backward pass recomputes
+the selected terms block by block from those indices, so memory stays ``O(B N G U O)`` bytes plus one
 block, for the forward and the backward alike. The maths is the naive form's; the
 outputs and gradients agree with it to rounding (``tests/nn/test_so3_conv.py``).
 """
@@ -27,28 +27,32 @@ from pipspose.errors import InputError
 
 __all__ = ["DEFAULT_BLOCK_ELEMENTS", "T_SLICE_ELEMENTS", "max_aggregate"]
 
-#: Per-neighbour terms in one block (rows x K x U O, one group element). Small enough to
-#: stay in a 2-core box's cache (memory traffic, not FLOPs, bounds this layer on CPU).
-DEFAULT_BLOCK_ELEMENTS = 1 << 17
+#: Per-neighbour terms in one forward block (rows x K x U O x the whole group): ~4 MB
+#: of float32, fits a 2-core box's cache (memory traffic, not FLOPs, bounds this layer
+#: on CPU; 2**19-2**22 measured within 20 % at the paper's size).
+DEFAULT_BLOCK_ELEMENTS = 1 << 20
 
-#: Elements of the per-point feature terms T kept at once (a slice of the group).
+#: Elements of the per-point feature terms T kept at once in the backward pass (a
+#: slice of the group).
 T_SLICE_ELEMENTS = 1 << 25
 
 
-def _group_terms(M: torch.Tensor, R9: torch.Tensor) -> torch.Tensor:
-    # T_{q,x}(m) = <R_q, M_x(m)> for a slice of the group, laid out (Gs, BN, X) so that
-    # each element's table is contiguous: one GEMM (BN X, 9) @ (9, Gs) reads M once.
-    rows, x, _ = M.shape
-    t = M.reshape(rows * x, 9) @ R9.T
-    return t.T.reshape(R9.shape[0], rows, x)
+def _group_terms_t(MT: torch.Tensor, R9: torch.Tensor) -> torch.Tensor:
+    # T_{q,x}(m) = <R_q, M_x(m)> for a slice of the group from MT = (9, X, R), laid out
+    # (Gs, X, R): per (q, x) a contiguous row over the points, so the backward's
+    # gathers and scatter-adds along it are ~2x faster than along (R, X) columns.
+    _, x, rows = MT.shape
+    return (R9 @ MT.reshape(9, x * rows)).view(R9.shape[0], x, rows)
 
 
-def _first_max_index(c: torch.Tensor, val: torch.Tensor) -> torch.Tensor:
-    # Index of the first neighbour reaching the max, from (K, P, X) values: max(dim)
+def _first_max_index(c: torch.Tensor, val: torch.Tensor, dim: int) -> torch.Tensor:
+    # Index of the first neighbour reaching the max along ``dim`` (size K): max(dim)
     # with indices is ~10x slower on CPU than amax plus this byte-sized search.
-    k = c.shape[0]
-    rank = torch.arange(k, 0, -1, dtype=torch.uint8, device=c.device).view(k, 1, 1)
-    return k - (c == val).to(torch.uint8).mul_(rank).amax(0)
+    k = c.shape[dim]
+    shape = [1] * c.dim()
+    shape[dim] = k
+    rank = torch.arange(k, 0, -1, dtype=torch.uint8, device=c.device).view(shape)
+    return k - (c == val.unsqueeze(dim)).to(torch.uint8).mul_(rank).amax(dim)
 
 
 def _slices(groups: int, rows: int, x: int, has_t: bool) -> list[tuple[int, int]]:
@@ -69,34 +73,35 @@ class _MaxAggregate(torch.autograd.Function):
         budget: int,
         keep_index: bool,
     ) -> torch.Tensor:
-        # Neighbour-major layout (K, R, ...): the max over neighbours then reduces over
-        # the outermost dim, which is contiguous and several times faster on CPU.
+        # One block = a few rows (points) x all K neighbours x the whole group, laid out
+        # (G, K, P, X): the max over neighbours reduces a middle dim of contiguous
+        # (P, X) planes. The rows' M (9 numbers per neighbour and channel) are gathered
+        # once per block and turned into every group element's T by one GEMM; gathering
+        # T itself per group element read 60x the rows (measured 2x slower overall).
         k, rows, _ = dK.shape
         groups, x, _ = kr.shape
         out_ch = x // num_support
-        rb = min(rows, max(1, budget // (k * x)))
+        rb = min(rows, max(1, budget // (k * x * groups)))
         sel = torch.empty(rows, groups, x, dtype=torch.uint8, device=dK.device)
         out = dK.new_empty(rows, groups, out_ch)
-        d_blocks = [dK[:, r0 : r0 + rb].reshape(-1, 3) for r0 in range(0, rows, rb)]
-        n_blocks = [nbrK[:, r0 : r0 + rb].reshape(-1) for r0 in range(0, rows, rb)]
-        for g0, g1 in _slices(groups, rows, x, M is not None):
-            t_slice = _group_terms(M, R9[g0:g1]) if M is not None else None
-            for g in range(g0, g1):
-                krg = kr[g].T.contiguous()
-                for bi, r0 in enumerate(range(0, rows, rb)):
-                    p = min(rows, r0 + rb) - r0
-                    # Eq. (sim): cosine of the unit direction with the rotated support.
-                    c = (d_blocks[bi] @ krg).view(k, p, x)
-                    c.clamp_(min=0)
-                    if t_slice is not None:
-                        c.mul_(t_slice[g - g0].index_select(0, n_blocks[bi]).view(k, p, x))
-                    val = c.amax(0)
-                    out[r0 : r0 + p, g] = val.view(p, num_support, out_ch).sum(1)
-                    if keep_index:
-                        sel[r0 : r0 + p, g] = _first_max_index(c, val)
+        krT = kr.transpose(1, 2).contiguous()  # (G, 3, X)
+        Mc = M.permute(2, 0, 1).contiguous() if M is not None else None  # (9, R, X)
+        for r0 in range(0, rows, rb):
+            p = min(rows, r0 + rb) - r0
+            # Eq. (sim): cosine of each unit direction with every rotated support.
+            d = dK[:, r0 : r0 + p].reshape(1, k * p, 3)
+            c = torch.matmul(d, krT).view(groups, k, p, x)
+            c.clamp_(min=0)
+            if Mc is not None:
+                Mb = Mc.index_select(1, nbrK[:, r0 : r0 + p].reshape(-1)).view(9, -1)
+                c.mul_((R9 @ Mb).view(groups, k, p, x))
+            val = c.amax(1)  # (G, P, X)
+            out[r0 : r0 + p] = val.view(groups, p, num_support, out_ch).sum(2).transpose(0, 1)
+            if keep_index:
+                sel[r0 : r0 + p] = _first_max_index(c, val, 1).transpose(0, 1)
         ctx.save_for_backward(M, R9, dK, kr, nbrK, sel)
         ctx.num_support = num_support
-        ctx.rows_per_block = rb
+        ctx.rows_per_block = max(1, budget // (k * x))
         return out
 
     @staticmethod
@@ -107,46 +112,60 @@ class _MaxAggregate(torch.autograd.Function):
         k, rows, _ = dK.shape
         groups, x, _ = kr.shape
         out_ch = x // U
-        # The backward touches only the selected neighbour: blocks K times larger.
-        rb = min(rows, ctx.rows_per_block * k)
+        # Only the selected neighbour of each (row, q, x) is touched, in (X, P) blocks.
+        rb = min(rows, ctx.rows_per_block)
         need_m = M is not None and ctx.needs_input_grad[0]
         need_d = ctx.needs_input_grad[2]
-        g_m = torch.zeros_like(M).view(-1, 9) if need_m else None
-        g_d = torch.zeros_like(dK).view(k * rows, 3) if need_d else None
+        MT = M.permute(2, 1, 0).contiguous() if M is not None else None  # (9, X, R)
+        g_mt = torch.zeros_like(MT) if need_m and MT is not None else None
+        g_d = torch.zeros(k * rows, 3, dtype=dK.dtype, device=dK.device) if need_d else None
         g_kr = torch.zeros_like(kr)
         grad_out = grad_out.contiguous()
         d_flat, nbr_flat = dK.reshape(k * rows, 3), nbrK.reshape(-1)
-        row_ids = torch.arange(rows, device=dK.device).view(rows, 1)
+        row_ids = torch.arange(rows, device=dK.device)
         for g0, g1 in _slices(groups, rows, x, M is not None):
-            t_slice = _group_terms(M, R9[g0:g1]) if M is not None else None
-            g_t = torch.zeros_like(t_slice) if need_m and t_slice is not None else None
+            t_slice = _group_terms_t(MT, R9[g0:g1]) if MT is not None else None
+            g_t = torch.zeros_like(t_slice) if g_mt is not None and t_slice is not None else None
             for g in range(g0, g1):
                 krg = kr[g]  # (X, 3)
                 for r0 in range(0, rows, rb):
                     p = min(rows, r0 + rb) - r0
-                    flat = (sel[r0 : r0 + p, g].long() * rows + row_ids[r0 : r0 + p]).view(-1)
-                    ds = d_flat.index_select(0, flat).view(p, x, 3)
+                    # flat row (k* R + n) of the selected neighbour, laid out (X, P)
+                    flat = (
+                        sel[r0 : r0 + p, g]
+                        .T.contiguous()
+                        .long()
+                        .mul_(rows)
+                        .add_(row_ids[r0 : r0 + p])
+                    )
+                    ds = d_flat.index_select(0, flat.view(-1)).view(x, p, 3)
                     # Three products written out: einsum here is ~50x slower on CPU.
-                    c = ds[..., 0] * krg[:, 0] + ds[..., 1] * krg[:, 1] + ds[..., 2] * krg[:, 2]
-                    go = grad_out[r0 : r0 + p, g].unsqueeze(1).expand(p, U, out_ch)
-                    go = go.reshape(p, x)
+                    c = (
+                        ds[..., 0] * krg[:, 0, None]
+                        + ds[..., 1] * krg[:, 1, None]
+                        + ds[..., 2] * krg[:, 2, None]
+                    )
+                    go = grad_out[r0 : r0 + p, g].T.unsqueeze(0).expand(U, out_ch, p)
+                    go = go.reshape(x, p)
                     active = (c > 0).to(c.dtype)
                     if t_slice is not None:
-                        j = nbr_flat.index_select(0, flat).view(p, x)
+                        j = nbr_flat.index_select(0, flat.view(-1)).view(x, p)
                         if g_t is not None:
-                            g_t[g - g0].scatter_add_(0, j, go * c.clamp(min=0))
-                        gcos = go * torch.gather(t_slice[g - g0], 0, j) * active
+                            g_t[g - g0].scatter_add_(1, j, go * c.clamp(min=0))
+                        gcos = go * torch.gather(t_slice[g - g0], 1, j) * active
                     else:
                         gcos = go * active
-                    g_kr[g] += (gcos.unsqueeze(-1) * ds).sum(0)
+                    g_kr[g] += (gcos.unsqueeze(-1) * ds).sum(1)
                     if g_d is not None:
-                        g_d.index_add_(0, flat, (gcos.unsqueeze(-1) * krg).view(-1, 3))
-            if g_m is not None and g_t is not None:
+                        g_d.index_add_(
+                            0, flat.view(-1), (gcos.unsqueeze(-1) * krg[:, None]).view(-1, 3)
+                        )
+            if g_mt is not None and g_t is not None:
                 # d<R_q, M>/dM = R_q, summed over the slice of the group.
-                g_m.addmm_(g_t.view(g1 - g0, -1).T, R9[g0:g1])
-        g_mv = g_m.view_as(M) if g_m is not None else None
+                g_mt.view(9, -1).addmm_(R9[g0:g1].T, g_t.view(g1 - g0, -1))
+        g_m = g_mt.permute(2, 1, 0).contiguous() if g_mt is not None else None
         g_dK = g_d.view(k, rows, 3) if g_d is not None else None
-        return g_mv, None, g_dK, g_kr, None, None, None, None
+        return g_m, None, g_dK, g_kr, None, None, None, None
 
 
 def max_aggregate(

@@ -117,6 +117,7 @@ def equivariance_report(
     dtype: torch.dtype = torch.float64,
     num_random: int = 8,
     generator: torch.Generator | None = None,
+    input_dtype: torch.dtype | None = None,
 ) -> EquivarianceReport:
     """Per-rotation, per-output equivariance errors of ``f``.
 
@@ -130,6 +131,9 @@ def equivariance_report(
             Haar-random ones drawn from ``generator``.
         translation: also translate ``"points"`` (inputs and outputs) by a random
             offset per rotation; vectors and scalars must then be unchanged.
+        input_dtype: dtype the floating inputs are passed in (default ``dtype``), e.g.
+            float64 clouds into a float32 model, as :class:`~pipspose.models.field.
+            ImplicitField` accepts.
     Returns:
         :class:`EquivarianceReport` with ``(G, O)`` tensors.
 
@@ -147,9 +151,10 @@ def equivariance_report(
         _check_kind(x, kind, f"inputs[{name!r}]")
     Rs = _rotations(rotations, num_random, generator)
     fn = copy.deepcopy(f).to(dtype) if isinstance(f, nn.Module) else f
+    in_dtype = dtype if input_dtype is None else input_dtype
 
     def run(args: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
-        cast = {n: (x.to(dtype) if x.is_floating_point() else x) for n, x in args.items()}
+        cast = {n: (x.to(in_dtype) if x.is_floating_point() else x) for n, x in args.items()}
         outs = _as_tuple(fn(**cast))
         if len(outs) != len(kinds):
             raise InputError(f"f returned {len(outs)} outputs but output_types names {len(kinds)}")
