@@ -213,12 +213,14 @@ def _check_points(points: object, min_points: int) -> torch.Tensor:
 
 
 def load_run_models(
-    folder: str | Path, device: torch.device, student: str = "student"
-) -> tuple[nn.Module, nn.Module, dict[str, Any]]:
+    folder: str | Path, device: torch.device, student: str = "student", need_sampler: bool = True
+) -> tuple[nn.Module, nn.Module | None, dict[str, Any]]:
     """The student field, the sampler and the student's stage record of one category
     folder of a run (``<folder>/<student>/checkpoint.pt``, ``<folder>/sampler/checkpoint.pt``).
-    ``student`` names a baseline field folder (``field_dense`` ...) instead of the
-    student; the returned record is the stage config (``data``, ``strategy``...).
+    ``student`` names a baseline field folder (``field_dense`` ...) or ``teacher``
+    instead of the student; the returned record is the stage config (``data``,
+    ``strategy``...). With ``need_sampler=False`` a missing sampler is returned as
+    ``None`` (fields that query the cube or the observed points do not use it).
 
     Raises:
         DataFormatError: a checkpoint is missing (naming the command that makes it),
@@ -232,7 +234,7 @@ def load_run_models(
     paths = {"sampler": folder / "sampler" / "checkpoint.pt"}
     paths["student"] = folder / student / "checkpoint.pt"
     for kind, path in paths.items():
-        if not path.is_file():
+        if not path.is_file() and (need_sampler or kind != "sampler"):
             raise DataFormatError(
                 path, f"missing {kind} checkpoint; make it with `pipspose train {kind}`"
             )
@@ -241,6 +243,8 @@ def load_run_models(
     data = stage.get("data")
     if not isinstance(data, dict) or "num_points" not in data:
         raise DataFormatError(paths["student"], "config.stage.data.num_points is missing")
+    if not paths["sampler"].is_file():
+        return field, None, stage
     sampler = load_sampler(paths["sampler"], map_location=device)
     return field, sampler.to(device).eval(), stage
 
@@ -250,14 +254,22 @@ class PoseEstimator(nn.Module):
 
     Args:
         field: the student implicit field (see the module docstring for the protocol).
-        sampler: the PIPS network.
+        sampler: the PIPS network (``None`` for fields that query the cube or the
+            observed points: ``config.queries`` "dense" or "observed").
         config: :class:`EstimatorConfig`.
     """
 
-    def __init__(self, field: nn.Module, sampler: nn.Module, config: EstimatorConfig) -> None:
+    def __init__(
+        self, field: nn.Module, sampler: nn.Module | None, config: EstimatorConfig
+    ) -> None:
         super().__init__()
         if not isinstance(config, EstimatorConfig):
             raise InputError(f"config must be an EstimatorConfig, got {type(config).__name__}")
+        if sampler is None and config.queries in ("pips", "pips_c"):
+            raise InputError(
+                f"config.queries={config.queries!r} needs the PIPS sampler, got sampler=None; "
+                "pass the sampler, or queries='dense' / 'observed'"
+            )
         self.field = field
         self.sampler = sampler
         self.config = config
@@ -283,7 +295,7 @@ class PoseEstimator(nn.Module):
         ``overrides`` replace any :class:`EstimatorConfig` field (e.g. ``ransac_iters``).
         """
         if category is None and obj_id is None:
-            found = sorted(p.name for p in Path(run).glob("*") if (p / "sampler").is_dir())
+            found = sorted(p.name for p in Path(run).glob("*") if (p / student).is_dir())
             if len(found) != 1:
                 raise InputError(
                     f"run {run} has {len(found)} trained categories {found}; say which "
@@ -302,7 +314,9 @@ class PoseEstimator(nn.Module):
             raise DataFormatError(
                 folder, f"no such category folder in the run (trained: {found or 'none'})"
             )
-        field, sampler, stage = load_run_models(folder, torch.device(device), student)
+        field, sampler, stage = load_run_models(
+            folder, torch.device(device), student, need_sampler=False
+        )
         data = stage["data"]
         strategy = str(stage.get("strategy", "pips_s"))
         queries = {
@@ -315,6 +329,12 @@ class PoseEstimator(nn.Module):
             "n_points": int(data["num_points"]),
             "queries": queries.get(strategy, "pips"),
         }
+        if sampler is None and overrides.get("queries", base["queries"]) in ("pips", "pips_c"):
+            raise DataFormatError(
+                folder / "sampler" / "checkpoint.pt",
+                f"missing sampler checkpoint (the {student!r} field queries PIPS points); "
+                "make it with `pipspose train sampler`",
+            )
         scfg = getattr(sampler, "cfg", None)
         if scfg is not None:
             base["grid_side_factor"] = float(scfg.side_factor)
@@ -363,6 +383,8 @@ class PoseEstimator(nn.Module):
         qgen = torch.Generator().manual_seed(cfg.seed + 7919)
         t0 = time.perf_counter()
         if cfg.queries in ("pips", "pips_c"):
+            if self.sampler is None:
+                raise InputError(f"queries={cfg.queries!r} needs the PIPS sampler; this has none")
             sel = select_queries(
                 points, self.sampler(points, grid_centre, grid_side), cfg.queries == "pips"
             )

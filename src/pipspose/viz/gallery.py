@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from pipspose.errors import PipsposeError
+from pipspose.errors import InputError, PipsposeError
 from pipspose.viz.overlay import box_corners_camera, draw_pose_overlay
 from pipspose.viz.scene3d import SceneData, canonical_cov_to_camera
 
@@ -112,6 +112,8 @@ def scene_of(est: Any, points: np.ndarray, R: np.ndarray, t: np.ndarray, s: floa
     pts = torch.as_tensor(points[None], dtype=dtype, device=device)
     cfg = est.config
     side = torch.full((1,), cfg.grid_side_factor * cfg.object_scale, dtype=dtype, device=device)
+    if est.sampler is None:
+        raise InputError("this estimator has no PIPS sampler: its PIPS points cannot be shown")
     out = est.sampler(pts, pts.mean(dim=1), side)
     pos_c = out.pos_c[0] > 0.5
     pos_s = (out.gate_hard[0] > 0.5) & pos_c

@@ -1,0 +1,61 @@
+"""A run folder with only a teacher (or a dense / observed baseline) is evaluated
+without a PIPS sampler; anything that needs PIPS points says the sampler is missing."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from pipspose.commands.eval_run import evaluate_synth
+from pipspose.commands.train_cmd import resolve_config, run_training
+from pipspose.data.synthetic import generate as gen
+from pipspose.errors import DataFormatError, InputError
+from pipspose.pose.estimator import EstimatorConfig, PoseEstimator
+
+MINI = gen.SynthPreset(
+    "mini_teacher_only",
+    ("laptop",),
+    gen._frames(4, 1),
+    width=96,
+    height=72,
+    instances=1,
+    test_instances=1,
+    chamfer_points=200,
+)
+
+
+@pytest.fixture(scope="module")
+def teacher_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("teacher_only")
+    data, run = root / "data", root / "run"
+    gen.generate_dataset(data, MINI, "nocs", seed=0, workers=1, progress=False, figure=False)
+    cfg = resolve_config("tiny", data, ["laptop"], 2).replace(teacher_queries=64)
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        run_training(cfg, "teacher", run, "cpu", False)
+    finally:
+        torch.set_num_threads(before)
+    assert not (run / "laptop" / "sampler").exists()
+    return run, data
+
+
+def test_teacher_only_run_loads_with_dense_queries_and_evaluates(teacher_run) -> None:
+    run, data = teacher_run
+    est = PoseEstimator.from_run(run, student="teacher")  # one category: found by its teacher
+    assert est.sampler is None and est.config.queries == "dense"
+    summary = evaluate_synth(run, data, student="teacher")
+    assert len(summary["objects"]) == 4 and summary["query_source"]["dense"] == 4
+    assert 0.0 <= summary["rot_err_median_deg"] <= 180.0
+
+
+def test_pips_queries_without_a_sampler_name_the_missing_checkpoint(teacher_run) -> None:
+    run, _ = teacher_run
+    with pytest.raises(DataFormatError, match=r"sampler[/\\]checkpoint.pt.*missing sampler"):
+        PoseEstimator.from_run(run, student="teacher", queries="pips")
+    with pytest.raises(DataFormatError, match="student"):
+        PoseEstimator.from_run(run, category="laptop")  # no student trained yet
+    with pytest.raises(InputError, match="needs the PIPS sampler"):
+        PoseEstimator(torch.nn.Identity(), None, EstimatorConfig(0.3))
