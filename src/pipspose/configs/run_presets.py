@@ -222,7 +222,9 @@ def _trainer(steps: int, log_every: int, ckpt_every: int, lr: float = 1e-3) -> T
 
 
 #: Named presets. ``tiny``: ``train all`` on the tiny synthetic data in <= 15 min on a
-#: 2-core CPU (one category, measured in docs/performance.md); ``cpu``: a laptop run
+#: 2-core CPU (one category, measured in docs/performance.md); ``small``: the same data,
+#: group I and more steps (about an hour of ``train all`` here, and it learns pose);
+#: ``cpu``: a laptop run
 #: of a few hours; ``paper``: the paper's sizes (N = 1024, 4096 teacher queries,
 #: h = 8, rho = 0.1, omega = 0.5 on the median-normalised trace, Adam lr 1e-3), GPU.
 RUN_PRESETS: dict[str, RunConfig] = {
@@ -243,6 +245,27 @@ RUN_PRESETS: dict[str, RunConfig] = {
         teacher=_trainer(400, 20, 100),
         sampler_train=_trainer(300, 20, 100),
         student=_trainer(400, 20, 100),
+    ),
+    # tiny with the conv group I (60 rotations) instead of T (12), and 5x / 2.5x the
+    # teacher / student steps: the smallest preset measured to learn pose at all. With
+    # rotation augmentation the T field could not fit its 120 training views (coordinate
+    # MSE 0.65 after 2000 steps, 1.0 = trivial), the I field reached 0.02-0.05 and a
+    # dense-query teacher pose of 22 deg median (docs/results.md). ~3x the CPU per step.
+    "small": RunConfig(
+        preset="small",
+        categories=("laptop",),
+        n_points=256,
+        field=field_preset("tiny", group="I"),
+        sampler=sampler_preset("tiny", h=16, pgt_queries=16384),
+        teacher_queries=512,
+        student_queries=256,
+        batch_size=4,
+        sampler_batch=8,
+        sampler_warmup=75,
+        rotation_augment=True,
+        teacher=_trainer(2000, 20, 500),
+        sampler_train=_trainer(300, 20, 100),
+        student=_trainer(1000, 20, 250),
     ),
     "cpu": RunConfig(
         preset="cpu",
