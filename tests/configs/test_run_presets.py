@@ -18,7 +18,8 @@ def test_small_is_tiny_with_group_i_and_more_steps():
         for f in dataclasses.fields(RunConfig)
         if getattr(tiny, f.name) != getattr(small, f.name)
     }
-    assert diff == {"preset", "field", "teacher", "student"}
+    assert diff == {"preset", "field", "sampler", "teacher", "student"}
+    assert small.sampler == tiny.sampler.replace(omega=0.8)
     assert small.field == tiny.field.replace(group="I")
     assert (small.teacher.max_steps, small.student.max_steps) == (2000, 1000)
     assert small.sampler_train == tiny.sampler_train and SYNTH_PRESET["small"] == "tiny"

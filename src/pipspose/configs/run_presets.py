@@ -251,12 +251,15 @@ RUN_PRESETS: dict[str, RunConfig] = {
     # rotation augmentation the T field could not fit its 120 training views (coordinate
     # MSE 0.65 after 2000 steps, 1.0 = trivial), the I field reached 0.02-0.05 and a
     # dense-query teacher pose of 22 deg median (docs/results.md). ~3x the CPU per step.
+    # omega 0.8: this teacher's uncertainty is far more even (25 % quantile of the
+    # trace at 0.79 x the median, vs 0.50 for tiny's), so omega 0.5 marked 2.6 % of the
+    # voxels and PIPS-S fell back on all 120 objects; 0.8 gives tiny's ~25 %.
     "small": RunConfig(
         preset="small",
         categories=("laptop",),
         n_points=256,
         field=field_preset("tiny", group="I"),
-        sampler=sampler_preset("tiny", h=16, pgt_queries=16384),
+        sampler=sampler_preset("tiny", h=16, pgt_queries=16384, omega=0.8),
         teacher_queries=512,
         student_queries=256,
         batch_size=4,
