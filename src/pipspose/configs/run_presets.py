@@ -249,7 +249,7 @@ RUN_PRESETS: dict[str, RunConfig] = {
     # tiny with the conv group I (60 rotations) instead of T (12), and 5x / 2.5x the
     # teacher / student steps: the smallest preset measured to learn pose at all. With
     # rotation augmentation the T field could not fit its 120 training views (coordinate
-    # MSE 0.65 after 2000 steps, 1.0 = trivial), the I field reached 0.02-0.05 and a
+    # MSE 0.65 after 2000 steps, 1.0 = trivial), the I field reached 0.006-0.026 and a
     # dense-query teacher pose of 22 deg median (docs/results.md). ~3x the CPU per step.
     # omega 0.8: this teacher's uncertainty is far more even (25 % quantile of the
     # trace at 0.79 x the median, vs 0.50 for tiny's), so omega 0.5 marked 2.6 % of the
