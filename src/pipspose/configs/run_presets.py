@@ -221,31 +221,33 @@ def _trainer(steps: int, log_every: int, ckpt_every: int, lr: float = 1e-3) -> T
     return TrainerConfig(max_steps=steps, lr=lr, log_every=log_every, ckpt_every=ckpt_every)
 
 
+_TINY = RunConfig(
+    preset="tiny",
+    categories=("laptop",),
+    n_points=256,
+    field=field_preset("tiny"),
+    # h = 16: at h = 8 the tiny teacher's certain shell held ~7 voxels per object,
+    # too few for a sparse P_S (measured, docs/decisions.md)
+    sampler=sampler_preset("tiny", h=16, pgt_queries=16384),
+    teacher_queries=512,
+    student_queries=256,
+    batch_size=4,
+    sampler_batch=8,
+    sampler_warmup=75,
+    rotation_augment=True,
+    teacher=_trainer(400, 20, 100),
+    sampler_train=_trainer(300, 20, 100),
+    student=_trainer(400, 20, 100),
+)
+
 #: Named presets. ``tiny``: ``train all`` on the tiny synthetic data in <= 15 min on a
 #: 2-core CPU (one category, measured in docs/performance.md); ``small``: the same data,
-#: group I and more steps (about an hour of ``train all`` here, and it learns pose);
-#: ``cpu``: a laptop run
-#: of a few hours; ``paper``: the paper's sizes (N = 1024, 4096 teacher queries,
-#: h = 8, rho = 0.1, omega = 0.5 on the median-normalised trace, Adam lr 1e-3), GPU.
+#: group I and more steps (about half an hour of ``train all`` here, and it learns pose);
+#: ``cpu``: a laptop run of a few hours; ``paper``: the paper's sizes (N = 1024, 4096
+#: teacher queries, h = 8, rho = 0.1, omega = 0.5 on the median-normalised trace, Adam
+#: lr 1e-3), GPU.
 RUN_PRESETS: dict[str, RunConfig] = {
-    "tiny": RunConfig(
-        preset="tiny",
-        categories=("laptop",),
-        n_points=256,
-        field=field_preset("tiny"),
-        # h = 16: at h = 8 the tiny teacher's certain shell held ~7 voxels per object,
-        # too few for a sparse P_S (measured, docs/decisions.md)
-        sampler=sampler_preset("tiny", h=16, pgt_queries=16384),
-        teacher_queries=512,
-        student_queries=256,
-        batch_size=4,
-        sampler_batch=8,
-        sampler_warmup=75,
-        rotation_augment=True,
-        teacher=_trainer(400, 20, 100),
-        sampler_train=_trainer(300, 20, 100),
-        student=_trainer(400, 20, 100),
-    ),
+    "tiny": _TINY,
     # tiny with the conv group I (60 rotations) instead of T (12), and 5x / 2.5x the
     # teacher / student steps: the smallest preset measured to learn pose at all. With
     # rotation augmentation the T field could not fit its 120 training views (coordinate
@@ -254,20 +256,11 @@ RUN_PRESETS: dict[str, RunConfig] = {
     # omega 0.8: this teacher's uncertainty is far more even (25 % quantile of the
     # trace at 0.79 x the median, vs 0.50 for tiny's), so omega 0.5 marked 2.6 % of the
     # voxels and PIPS-S fell back on all 120 objects; 0.8 gives tiny's ~25 %.
-    "small": RunConfig(
+    "small": _TINY.replace(
         preset="small",
-        categories=("laptop",),
-        n_points=256,
         field=field_preset("tiny", group="I"),
-        sampler=sampler_preset("tiny", h=16, pgt_queries=16384, omega=0.8),
-        teacher_queries=512,
-        student_queries=256,
-        batch_size=4,
-        sampler_batch=8,
-        sampler_warmup=75,
-        rotation_augment=True,
+        sampler=_TINY.sampler.replace(omega=0.8),
         teacher=_trainer(2000, 20, 500),
-        sampler_train=_trainer(300, 20, 100),
         student=_trainer(1000, 20, 250),
     ),
     "cpu": RunConfig(

@@ -11,8 +11,8 @@ number of per-neighbour terms, ``E = B N K G U O``, is 2e9 at the paper's size, 
 full tensor is never built: blocks of a few rows (points) x all neighbours x the whole
 group, sized to stay in cache, are reduced over the neighbours at once, and only the
 index of the winning neighbour (one byte each) is kept. The backward pass recomputes
-the selected terms block by block from those indices, so memory stays ``O(B N G U O)`` bytes plus one
-block, for the forward and the backward alike. The maths is the naive form's; the
+the selected terms block by block from those indices, so memory stays
+``O(B N G U O)`` bytes plus one block, for the forward and the backward alike. The maths is the naive form's; the
 outputs and gradients agree with it to rounding (``tests/nn/test_so3_conv.py``).
 """
 

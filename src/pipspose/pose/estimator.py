@@ -60,6 +60,9 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+#: Query modes that ask the PIPS sampler for points (the others need no sampler).
+PIPS_QUERIES = ("pips", "pips_c")
+
 
 @dataclass(frozen=True)
 class EstimatorConfig:
@@ -106,7 +109,7 @@ class EstimatorConfig:
     at least 3 are kept)."""
 
     def __post_init__(self) -> None:
-        if self.queries not in ("pips", "pips_c", "dense", "observed"):
+        if self.queries not in (*PIPS_QUERIES, "dense", "observed"):
             raise InputError(
                 f"queries must be 'pips', 'pips_c', 'dense' or 'observed', got {self.queries!r}"
             )
@@ -213,18 +216,19 @@ def _check_points(points: object, min_points: int) -> torch.Tensor:
 
 
 def load_run_models(
-    folder: str | Path, device: torch.device, student: str = "student", need_sampler: bool = True
+    folder: str | Path, device: torch.device, student: str = "student"
 ) -> tuple[nn.Module, nn.Module | None, dict[str, Any]]:
     """The student field, the sampler and the student's stage record of one category
     folder of a run (``<folder>/<student>/checkpoint.pt``, ``<folder>/sampler/checkpoint.pt``).
     ``student`` names a baseline field folder (``field_dense`` ...) or ``teacher``
     instead of the student; the returned record is the stage config (``data``,
-    ``strategy``...). With ``need_sampler=False`` a missing sampler is returned as
-    ``None`` (fields that query the cube or the observed points do not use it).
+    ``strategy``...). A missing sampler is returned as ``None`` (fields that query the
+    cube or the observed points do not use it; :meth:`PoseEstimator.from_run` says when
+    one is needed).
 
     Raises:
-        DataFormatError: a checkpoint is missing (naming the command that makes it),
-            corrupt, or of the wrong kind.
+        DataFormatError: the field's checkpoint is missing (naming the command that makes
+            it), or a checkpoint is corrupt or of the wrong kind.
     """
     from pipspose.models.sampler import load_sampler
     from pipspose.training.checkpoint import load_checkpoint
@@ -233,11 +237,10 @@ def load_run_models(
     folder = Path(folder)
     paths = {"sampler": folder / "sampler" / "checkpoint.pt"}
     paths["student"] = folder / student / "checkpoint.pt"
-    for kind, path in paths.items():
-        if not path.is_file() and (need_sampler or kind != "sampler"):
-            raise DataFormatError(
-                path, f"missing {kind} checkpoint; make it with `pipspose train {kind}`"
-            )
+    if not paths["student"].is_file():
+        raise DataFormatError(
+            paths["student"], "missing student checkpoint; make it with `pipspose train student`"
+        )
     field = load_field(paths["student"], map_location=device)
     stage = load_checkpoint(paths["student"], map_location="cpu").config["stage"]
     data = stage.get("data")
@@ -265,7 +268,7 @@ class PoseEstimator(nn.Module):
         super().__init__()
         if not isinstance(config, EstimatorConfig):
             raise InputError(f"config must be an EstimatorConfig, got {type(config).__name__}")
-        if sampler is None and config.queries in ("pips", "pips_c"):
+        if sampler is None and config.queries in PIPS_QUERIES:
             raise InputError(
                 f"config.queries={config.queries!r} needs the PIPS sampler, got sampler=None; "
                 "pass the sampler, or queries='dense' / 'observed'"
@@ -314,9 +317,7 @@ class PoseEstimator(nn.Module):
             raise DataFormatError(
                 folder, f"no such category folder in the run (trained: {found or 'none'})"
             )
-        field, sampler, stage = load_run_models(
-            folder, torch.device(device), student, need_sampler=False
-        )
+        field, sampler, stage = load_run_models(folder, torch.device(device), student)
         data = stage["data"]
         strategy = str(stage.get("strategy", "pips_s"))
         queries = {
@@ -329,7 +330,7 @@ class PoseEstimator(nn.Module):
             "n_points": int(data["num_points"]),
             "queries": queries.get(strategy, "pips"),
         }
-        if sampler is None and overrides.get("queries", base["queries"]) in ("pips", "pips_c"):
+        if sampler is None and overrides.get("queries", base["queries"]) in PIPS_QUERIES:
             raise DataFormatError(
                 folder / "sampler" / "checkpoint.pt",
                 f"missing sampler checkpoint (the {student!r} field queries PIPS points); "
@@ -382,9 +383,7 @@ class PoseEstimator(nn.Module):
         grid_side = torch.full((B,), side, dtype=points.dtype, device=points.device)
         qgen = torch.Generator().manual_seed(cfg.seed + 7919)
         t0 = time.perf_counter()
-        if cfg.queries in ("pips", "pips_c"):
-            if self.sampler is None:
-                raise InputError(f"queries={cfg.queries!r} needs the PIPS sampler; this has none")
+        if cfg.queries in PIPS_QUERIES:
             sel = select_queries(
                 points, self.sampler(points, grid_centre, grid_side), cfg.queries == "pips"
             )
