@@ -35,11 +35,15 @@ KEYS = ("rot_err_median_deg", "rot_err_mean_deg", "trans_err_median_cm", "acc_5d
 
 
 def _mse_detached_loss(original: Any) -> Any:
-    def loss(model, points, queries, target, sym_rotations, uncertainty, prior_std=None):  # type: ignore[no-untyped-def]
+    def loss(
+        model, points, queries, target, sym_rotations, uncertainty, prior_std=None, rgb_feats=None
+    ):  # type: ignore[no-untyped-def]
         prior = stages.DEFAULT_PRIOR_STD if prior_std is None else prior_std
         if uncertainty != "anisotropic":
-            return original(model, points, queries, target, sym_rotations, uncertainty, prior)
-        out = model(points, queries)
+            return original(
+                model, points, queries, target, sym_rotations, uncertainty, prior, rgb_feats
+            )
+        out = model(points, queries, rgb_feats)
         tgt = stages.symmetric_target(out.coords, target, sym_rotations)
         mse = stages.coordinate_mse(out.coords, tgt).mean()
         scales = covariance_factors(out.scale_raw, out.quat, model.cfg.sigma_eps).scales

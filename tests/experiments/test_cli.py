@@ -169,7 +169,9 @@ def test_seeds_change_numbers(work: Path) -> None:
     "name, key, expect",
     [
         ("ablation", "method", {"w/o PIPS-C", "w/o PIPS-S", "w/o SO(3)-equivariance",
-                                "w/o anisotropic variance", "full method"}),
+                                "w/o anisotropic variance", "full method",
+                                "with RGB (pixel colour)",
+                                "w/o RGB (= full method: the preset takes no RGB)"}),
         ("efficiency", "method", {"random", "PIPS-C", "PIPS-S"}),
         ("params_rho", "value", {"0.3", "0.2", "0.1", "0.05"}),
         ("params_omega", "value", {"0.9", "0.7", "0.5", "0.3"}),

@@ -106,7 +106,7 @@ def _estimate_batch(
 ) -> list[ObjectResult]:
     dtype = next(est.field.parameters()).dtype
     pts = torch.as_tensor(np.stack([s.points for s in batch]), dtype=dtype, device=device)
-    out = est.estimate(pts)
+    out = est.estimate(pts, rgb_feats=est.sample_features(batch))
     per = out.timings.per_object(len(batch))
     M = out.matrix().cpu().numpy()
     res = []

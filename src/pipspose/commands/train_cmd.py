@@ -27,8 +27,10 @@ from typing import Any
 
 import torch
 
+from pipspose.commands.run_folder import check_run_config
 from pipspose.configs.run_presets import RUN_PRESETS, RunConfig, run_preset
 from pipspose.errors import DataFormatError, InputError, PipsposeError
+from pipspose.nn.colour import RGB_INPUTS
 from pipspose.training.data import TrainingSet, load_training_set
 from pipspose.training.stages import (
     PIPS_STRATEGIES,
@@ -76,6 +78,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="student uncertainty head and loss (ablation)",
     )
     p.add_argument("--backbone", choices=("so3", "gcn3d"), default=None, help="student encoder")
+    p.add_argument(
+        "--rgb", choices=RGB_INPUTS, default=None, help="RGB input of the fields (default: none)"
+    )
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
     p.set_defaults(func=_main)
 
@@ -130,60 +135,6 @@ def student_stage_name(cfg: RunConfig) -> str:
     if cfg.pips_dropout != base.pips_dropout:
         name += f"_drop{cfg.pips_dropout:g}"
     return name
-
-
-#: RunConfig fields that may change between calls on one run folder: the trainer
-#: settings (steps, logging; checked per stage by the trainer), the student's switches
-#: (each variant trains into its own folder) and the categories (one folder each).
-_LOOSE_KEYS = frozenset(
-    {
-        "teacher",
-        "sampler_train",
-        "student",
-        "student_strategy",
-        "student_uncertainty",
-        "student_backbone",
-        "sampler_warmup",
-        "categories",
-    }
-)
-
-
-def _check_run_config(out: Path, cfg: RunConfig) -> None:
-    """Refuse a run folder made with another config, naming every differing setting
-    (dotted keys, e.g. ``sampler.h``); nothing in the folder is changed."""
-    from pipspose.training.checkpoint import config_diff, one_line
-
-    path = out / "run_config.json"
-    if not path.is_file():
-        return
-    try:
-        old = json.loads(path.read_text())
-        if not isinstance(old, dict):
-            raise ValueError(f"a JSON {type(old).__name__}, not an object")
-    except (OSError, ValueError) as err:
-        raise DataFormatError(
-            path,
-            f"unreadable run config ({one_line(err, 100)}); use a new --out folder, or delete "
-            "this file to adopt this command's config (each stage checkpoint still checks "
-            "its own)",
-        ) from None
-    new = cfg.to_dict()
-    old = {k: v for k, v in old.items() if k not in _LOOSE_KEYS}
-    new = {k: v for k, v in new.items() if k not in _LOOSE_KEYS}
-    # the preset first, then top-level settings, then nested ones
-    diffs = sorted(config_diff(old, new), key=lambda d: (d[0] != "preset", "." in d[0], d[0]))
-    if diffs:
-        shown = "; ".join(one_line(f"{k}: {a!r} -> {b!r}", 80) for k, a, b in diffs[:4])
-        if len(diffs) > 4:
-            shown += f"; and {len(diffs) - 4} more: " + ", ".join(k for k, _, _ in diffs[4:12])
-            shown += ", ..." if len(diffs) > 12 else ""
-        raise DataFormatError(
-            path,
-            f"this run folder was made with another config ({len(diffs)} settings differ: "
-            f"{shown}); use a new --out folder, or rerun with the settings it was made with "
-            f"(--preset {old.get('preset')})",
-        )
 
 
 def _finished(ckpt: Path, max_steps: int) -> int | None:
@@ -320,6 +271,7 @@ def _train_category(
         fmt=cfg.fmt,
         sym_steps=cfg.sym_steps,
         progress=progress,
+        rgb=cfg.rgb,
     )
     rows: list[dict[str, Any]] = [
         {
@@ -370,6 +322,7 @@ def _train_category(
                 prior_std=cfg.prior_std,
                 rotation_augment=cfg.rotation_augment,
                 device=device,
+                rgb=cfg.rgb,
             ),
             cfg.teacher,
         )
@@ -412,6 +365,7 @@ def _train_category(
             rotation_augment=cfg.rotation_augment or cfg.student_backbone == "gcn3d",
             pips=stand_in if strategy in PIPS_STRATEGIES else None,
             device=device,
+            rgb=cfg.rgb,
         )
         if strategy in PIPS_STRATEGIES and (
             _finished_stage(cat_dir, stage, cfg.student.max_steps) is None
@@ -525,7 +479,7 @@ def run_training(
         raise DataFormatError(data, "dataset folder not found (make one: pipspose data synth)")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    _check_run_config(out, cfg)
+    check_run_config(out, cfg)
     rc_path = out / "run_config.json"
     previous = rc_path.read_bytes() if rc_path.is_file() else None
     had_artifacts = any(p.is_dir() for p in out.iterdir())
@@ -580,6 +534,8 @@ def _main(args: argparse.Namespace) -> int:
     }
     if changes:
         cfg = cfg.replace(**changes)
+    if args.rgb is not None:
+        cfg = cfg.with_rgb(args.rgb)
     rows = run_training(cfg, args.what, args.out, args.device, progress=not args.no_progress)
     for r in rows:
         extra = ""

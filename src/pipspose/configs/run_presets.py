@@ -21,9 +21,15 @@ from typing import Any
 from pipspose.configs.field_presets import FieldConfig, field_preset
 from pipspose.errors import InputError
 from pipspose.models.sampler import SamplerConfig, sampler_preset
+from pipspose.nn.colour import rgb_input_dim
 from pipspose.training.trainer import TrainerConfig
 
-__all__ = ["RUN_PRESETS", "RunConfig", "run_preset"]
+__all__ = ["LEGACY_DEFAULTS", "RUN_PRESETS", "RunConfig", "run_preset"]
+
+#: RunConfig keys added after run folders were first written, with the value every
+#: older run had: a ``run_config.json`` without the key is read as having this value
+#: (so adding a setting does not make finished runs look like another config).
+LEGACY_DEFAULTS: dict[str, Any] = {"rgb": "none"}
 
 _STRATEGIES = ("dense", "near_surface", "observed", "pips_c", "pips_s", "pips_s_no_c")
 _UNCERTAINTIES = ("anisotropic", "scalar", "none")
@@ -83,6 +89,12 @@ class RunConfig:
     student step (the canonical targets do not change). The so3 field is exactly
     equivariant only for its finite group, so on small training sets this is what lets
     it generalise to unseen views; the gcn3d ablation always uses it."""
+    rgb: str = "none"
+    """RGB input of the teacher and student fields: ``"none"`` (geometry only, every
+    preset) or ``"colour"`` (each observed point's pixel colour, 3 channels,
+    :mod:`pipspose.nn.colour`; the stand-in for the paper's DINOv2 features, whose
+    weights are not shipped). Needs ``field.rgb_dim`` to match: use :meth:`with_rgb`.
+    The sampler stays geometry-only."""
     sym_steps: int = 12
     """Steps a continuous symmetry axis is cut into for the symmetry-aware losses."""
     seed: int = 0
@@ -110,6 +122,17 @@ class RunConfig:
             )
         if self.student_backbone not in ("so3", "gcn3d"):
             raise InputError(f"student_backbone must be so3|gcn3d, got {self.student_backbone!r}")
+        dim = rgb_input_dim(self.rgb)
+        if self.field.rgb_dim != dim:
+            raise InputError(
+                f"rgb={self.rgb!r} needs field.rgb_dim={dim}, got {self.field.rgb_dim} "
+                "(use RunConfig.with_rgb)"
+            )
+        if self.sampler.rgb_dim != 0:
+            raise InputError(
+                f"sampler.rgb_dim must be 0 (the sampler is trained on geometry only), "
+                f"got {self.sampler.rgb_dim}"
+            )
         if self.field.uncertainty != "anisotropic":
             raise InputError("field (the teacher's config) must have uncertainty='anisotropic'")
         for name in ("n_points", "teacher_queries", "student_queries", "batch_size"):
@@ -145,6 +168,14 @@ class RunConfig:
         return self.field.replace(
             uncertainty=self.student_uncertainty, backbone=self.student_backbone
         )
+
+    def with_rgb(self, mode: str) -> RunConfig:
+        """A copy with the RGB input ``mode`` and the field's ``rgb_dim`` set to match.
+
+        >>> run_preset("tiny").with_rgb("colour").field.rgb_dim
+        3
+        """
+        return self.replace(rgb=mode, field=self.field.replace(rgb_dim=rgb_input_dim(mode)))
 
     def replace(self, **changes: Any) -> RunConfig:
         """A copy with some fields changed (validated again).

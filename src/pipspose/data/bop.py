@@ -30,6 +30,7 @@ from pipspose.data.pointsample import subsample_indices
 from pipspose.data.types import BadFrame, Sample, crop_around_mask
 from pipspose.errors import DataFormatError, InputError
 from pipspose.geometry.symmetry import Symmetry
+from pipspose.nn.colour import pixel_colours
 
 __all__ = ["BopDataset", "BopItem", "bop_canonical_pose"]
 
@@ -262,6 +263,7 @@ class BopDataset(torch.utils.data.Dataset):
             visibility=vis,
             pixels=obs.pixels[idx].numpy().astype(np.float64),
             source=source,
+            colors=pixel_colours(rgb, obs.pixels[idx].numpy()),
         )
 
     def __iter__(self) -> Iterator[Sample]:

@@ -28,6 +28,7 @@ from pipspose.data.types import BadFrame, Sample, crop_around_mask
 from pipspose.errors import DataFormatError, InputError
 from pipspose.geometry.camera import BackprojectedPoints, backproject
 from pipspose.geometry.symmetry import CLASS_NAMES, Symmetry
+from pipspose.nn.colour import pixel_colours
 
 __all__ = [
     "NocsModel",
@@ -213,6 +214,7 @@ def sample_from_nocs_frame(
         visibility=inst.visib_fract,
         pixels=pix.astype(np.float64),
         source=source,
+        colors=pixel_colours(frame.rgb, pix),
         canonical=frame.coord[pix[:, 1], pix[:, 0]],
     )
 

@@ -54,6 +54,8 @@ class Sample:
         source: file and frame id, e.g. ``"Real/test/scene_1/0000#inst3"``.
         canonical: ``(N, 3)`` float32 ground-truth canonical coordinates of the points
             from the file (NOCS coord map), or ``None`` where the format has none.
+        colors: ``(N, 3)`` uint8 colour of each point's pixel in the frame's RGB image
+            (the ``"colour"`` RGB input, :mod:`pipspose.nn.colour`), or ``None``.
     """
 
     points: np.ndarray
@@ -70,6 +72,7 @@ class Sample:
     pixels: np.ndarray
     source: str
     canonical: np.ndarray | None = field(default=None)
+    colors: np.ndarray | None = field(default=None)
 
     def __post_init__(self) -> None:
         self.points = _arr(self.points, (None, 3), "points", np.float32)
@@ -81,6 +84,8 @@ class Sample:
         self.size = _arr(self.size, (3,), "size", np.float64)
         if self.canonical is not None:
             self.canonical = _arr(self.canonical, (n, 3), "canonical", np.float32)
+        if self.colors is not None:
+            self.colors = _arr(self.colors, (n, 3), "colors", np.uint8)
         if self.rgb_crop is not None:
             self.rgb_crop = _arr(self.rgb_crop, (None, None, 3), "rgb_crop", np.uint8)
         if np.abs(self.R.T @ self.R - np.eye(3)).max() > 1e-4 or np.linalg.det(self.R) < 0:
@@ -114,6 +119,7 @@ class Batch:
         K, R: ``(B, 3, 3)`` float32. t, size: ``(B, 3)``. scale, visibility: ``(B,)``.
         rgb: ``(B, h, w, 3)`` uint8 when every sample has a crop of one size, else None.
         canonical: ``(B, N, 3)`` when every sample has one, else None.
+        colors: ``(B, N, 3)`` uint8 when every sample has them, else None.
         category, obj_id, symmetry, source: per-sample lists.
     """
 
@@ -131,6 +137,7 @@ class Batch:
     obj_id: list[int | None]
     symmetry: list[Symmetry]
     source: list[str]
+    colors: torch.Tensor | None = None
 
     def to(self, device: torch.device | str) -> Batch:
         """The same batch with every tensor on ``device``."""
@@ -176,6 +183,9 @@ def collate(samples: Sequence[Sample], dtype: torch.dtype = torch.float32) -> Ba
     canon = None
     if all(s.canonical is not None for s in samples):
         canon = stack("canonical")
+    colors = None
+    if all(s.colors is not None for s in samples):
+        colors = torch.as_tensor(np.stack([s.colors for s in samples]))
     return Batch(
         points=stack("points"),
         pixels=stack("pixels"),
@@ -191,6 +201,7 @@ def collate(samples: Sequence[Sample], dtype: torch.dtype = torch.float32) -> Ba
         obj_id=[s.obj_id for s in samples],
         symmetry=[s.symmetry for s in samples],
         source=[s.source for s in samples],
+        colors=colors,
     )
 
 

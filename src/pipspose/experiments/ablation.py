@@ -8,9 +8,12 @@ of the seed's shared teacher), with one component switched off:
 - w/o PIPS-S: the student trained on all PIPS-C points (``pips_c``);
 - w/o anisotropic variance: the scalar-variance head and loss, Eq. (adv);
 - w/o SO(3)-equivariance: a 3D-GCN encoder trained with random rotations;
-- w/o RGB: our fields take no RGB at any preset (``FieldConfig.rgb_dim`` exists, but
-  the training stages feed no per-point RGB features), so this row *is* the full
-  method and no "with RGB" row can be trained; the report says so.
+- w/o RGB: every preset's fields are geometry-only (``RunConfig.rgb = "none"``), so
+  this row *is* the full method. The RGB comparison is made the other way round: a
+  "with RGB" row retrains teacher, sampler and student with each point's pixel colour
+  fused into the field (``rgb="colour"``, :mod:`pipspose.nn.colour`), the stand-in for
+  the paper's DINOv2 features (whose weights are not shipped). A preset that took RGB
+  would get a true "w/o RGB" row instead.
 """
 
 from __future__ import annotations
@@ -52,32 +55,51 @@ _COLS = (
 _HOLDOUT = "test_holdout_pose"
 
 
-def _rgb_available(ctx: ExperimentContext) -> bool:
-    """True when the preset's field takes RGB features (never, today)."""
+WITH_RGB = "with RGB (pixel colour)"
+W_O_RGB_SAME = "w/o RGB (= full method: the preset takes no RGB)"
+
+
+def rgb_variant(preset: str) -> tuple[str, dict[str, Any]]:
+    """The RGB row of the ablation for a run preset: ``"with RGB"`` (colour input) when
+    the preset is geometry-only, else ``"w/o RGB"`` (``rgb="none"``)."""
     from pipspose.configs.run_presets import run_preset
 
-    return run_preset(ctx.preset).field.rgb_dim > 0
+    if run_preset(preset).rgb == "none":
+        return WITH_RGB, {"rgb": "colour"}
+    return "w/o RGB", {"rgb": "none"}
 
 
 def run(ctx: ExperimentContext) -> ExperimentResult:
     """``pipspose experiment ablation``."""
     data = ensure_data(ctx)
-    res = run_variants(ctx, data, ABLATION_VARIANTS)
+    rgb_label, rgb_ov = rgb_variant(ctx.preset)
+    variants = (*ABLATION_VARIANTS[:-1], (rgb_label, rgb_ov), ABLATION_VARIANTS[-1])
+    res = run_variants(ctx, data, variants)
     keys = [k for k, _ in _COLS[1:]]
-    rows = [metric_row(res[lab], keys, "all", method=lab) for lab, _ in ABLATION_VARIANTS]
+    rows = [metric_row(res[lab], keys, "all", method=lab) for lab, _ in variants]
     full = rows[-1]
     notes = []
-    if not _rgb_available(ctx):
-        rows.insert(-1, {**full, "method": "w/o RGB (= full method: no RGB at this preset)"})
+    if rgb_label == WITH_RGB:
+        rows.insert(-1, {**full, "method": W_O_RGB_SAME})
+        rgb_row = rows[-3]
         notes.append(
-            "w/o RGB: the fields of every preset take no RGB (FieldConfig.rgb_dim = 0 and the "
-            "training stages feed no per-point DINOv2 features), so the full method already "
-            "is the w/o-RGB variant; no 'with RGB' row was trained."
+            "RGB: every preset's fields are geometry-only, so 'w/o RGB' is the full method; "
+            "the 'with RGB' row retrains teacher, sampler and student with each point's "
+            "pixel colour fused into the field (rgb='colour'), the stand-in for the paper's "
+            "DINOv2 features. The synthetic objects have one albedo each, so their colour "
+            "carries only Lambertian shading."
         )
+        notes.append(difference_verdict(
+            rgb_row, full, "acc_5deg5cm", "with RGB beats w/o RGB on 5°5cm (the paper: 0.62 vs 0.59)"
+        ))  # fmt: skip
+        notes.append(difference_verdict(
+            rgb_row, full, "rot_err_median_deg", "with RGB has the lower rotation median",
+            higher_better=False, scale=1.0, unit="deg",
+        ))  # fmt: skip
     checks = [
         difference_verdict(full, r, "acc_5deg5cm", f"full beats {r['method']} on 5°5cm")
         for r in rows
-        if r["method"] != FULL and not r["method"].startswith("w/o RGB (=")
+        if r["method"] not in (FULL, WITH_RGB, W_O_RGB_SAME)
     ]
     wins = sum(c.endswith(": reproduces") for c in checks)
     verdict = (

@@ -88,7 +88,7 @@ _STUDENT_SWITCHES = ("student_strategy", "student_uncertainty", "student_backbon
 #: Keys the teacher stage (and so a copied teacher checkpoint) depends on.
 _TEACHER_KEYS = (
     "data", "fmt", "categories", "train_split", "n_points", "field", "teacher_queries",
-    "batch_size", "prior_std", "sym_steps", "seed", "teacher",
+    "batch_size", "prior_std", "sym_steps", "seed", "teacher", "rgb",
 )  # fmt: skip
 #: Further keys the pseudo ground truth and the sampler depend on.
 _SAMPLER_KEYS = ("sampler", "sampler_train", "sampler_batch", "sampler_warmup")
@@ -146,7 +146,8 @@ def ensure_data(ctx: ExperimentContext, fmt: str = "nocs", seed: int = 0) -> Pat
 
 def _apply_overrides(cfg: RunConfig, overrides: dict[str, Any]) -> RunConfig:
     """RunConfig keys directly; ``h``/``rho``/``omega`` and ``sampler__<key>`` into the
-    sampler config; ``field__<key>`` into the teacher's field config."""
+    sampler config; ``field__<key>`` into the teacher's field config; ``rgb`` through
+    :meth:`RunConfig.with_rgb` (the field's ``rgb_dim`` follows)."""
     run_keys = {f.name for f in dataclasses.fields(RunConfig)}
     s_keys = {f.name for f in dataclasses.fields(SamplerConfig)}
     f_keys = {f.name for f in dataclasses.fields(FieldConfig)}
@@ -169,6 +170,8 @@ def _apply_overrides(cfg: RunConfig, overrides: dict[str, Any]) -> RunConfig:
         direct["sampler"] = direct.get("sampler", cfg.sampler).replace(**s_ch)
     if f_ch:
         direct["field"] = direct.get("field", cfg.field).replace(**f_ch)
+    if "rgb" in direct:
+        cfg = cfg.replace(field=direct.pop("field", cfg.field)).with_rgb(direct.pop("rgb"))
     return cfg.replace(**direct) if direct else cfg
 
 
@@ -210,10 +213,10 @@ def _retire_if_stale(run_dir: Path, cfg: RunConfig) -> None:
     """Move a run folder made with another config (the code's presets changed since)
     aside to ``<name>.stale-<k>`` so training starts afresh; nothing is deleted. Step
     counts and student switches may differ (``run_training`` resumes across those)."""
-    from pipspose.commands.train_cmd import _check_run_config
+    from pipspose.commands.run_folder import check_run_config
 
     try:
-        _check_run_config(run_dir, cfg)
+        check_run_config(run_dir, cfg)
     except DataFormatError as err:
         k = 1
         while run_dir.with_name(f"{run_dir.name}.stale-{k}").exists():

@@ -38,6 +38,7 @@ from torch import nn
 from pipspose.data.pointsample import subsample_indices
 from pipspose.errors import DataFormatError, DegenerateInputError, InputError
 from pipspose.geometry.camera import backproject
+from pipspose.nn.colour import ColourPointFeatures, colour_features, rgb_input_dim
 from pipspose.pose.predict import box_extents, fit_similarities
 from pipspose.pose.queries import (
     MIN_QUERIES,
@@ -107,6 +108,9 @@ class EstimatorConfig:
     query_dropout: float = 0.0
     """Fraction of the PIPS points dropped at random at test time (robustness study;
     at least 3 are kept)."""
+    rgb: str = "none"
+    """The field's RGB input (``"none"`` | ``"colour"``, ``RunConfig.rgb``);
+    :meth:`PoseEstimator.from_run` sets it from the student checkpoint."""
 
     def __post_init__(self) -> None:
         if self.queries not in (*PIPS_QUERIES, "dense", "observed"):
@@ -118,6 +122,7 @@ class EstimatorConfig:
                 f"query_noise must be >= 0 and query_dropout in [0, 1), got "
                 f"{self.query_noise}, {self.query_dropout}"
             )
+        rgb_input_dim(self.rgb)  # raises on an unknown mode
         if self.num_dense_queries < 3:
             raise InputError(f"num_dense_queries must be >= 3, got {self.num_dense_queries}")
         if not self.object_scale > 0:
@@ -329,6 +334,7 @@ class PoseEstimator(nn.Module):
         base: dict[str, Any] = {
             "n_points": int(data["num_points"]),
             "queries": queries.get(strategy, "pips"),
+            "rgb": str(stage.get("rgb", "none")),
         }
         if sampler is None and overrides.get("queries", base["queries"]) in PIPS_QUERIES:
             raise DataFormatError(
@@ -446,6 +452,25 @@ class PoseEstimator(nn.Module):
         )
 
     @torch.no_grad()
+    def sample_features(self, samples: list[Any]) -> torch.Tensor | None:
+        """The ``rgb_feats`` of loader samples for :meth:`estimate`: ``None`` for a
+        geometry-only field, ``(B, N, 3)`` colour features for ``rgb="colour"``.
+
+        Args:
+            samples: :class:`pipspose.data.types.Sample` objects with the same ``N``.
+        """
+        if self.config.rgb == "none":
+            return None
+        missing = [s.source for s in samples if getattr(s, "colors", None) is None]
+        if missing:
+            raise InputError(
+                f"the field fuses each point's colour (rgb='colour'), but {len(missing)} "
+                f"sample(s) have none (first: {missing[0]})"
+            )
+        dtype = next(self.field.parameters(), torch.zeros(())).dtype
+        feats = colour_features(np.stack([s.colors for s in samples]))
+        return feats.to(self._device(), dtype)
+
     def estimate_rgbd(
         self,
         rgb: np.ndarray | torch.Tensor | None,
@@ -486,13 +511,20 @@ class PoseEstimator(nn.Module):
         idx = subsample_indices(obs.points, self.config.n_points, self.config.sampling, g)
         pts = obs.points[idx].to(dev, dtype)[None]
         feats = None
+        if rgb_features is None and self.config.rgb == "colour":
+            rgb_features = ColourPointFeatures()
         if getattr(getattr(self.field, "cfg", None), "rgb_dim", 0) > 0:
             if rgb is None or rgb_features is None:
                 raise InputError(
                     "the student field fuses RGB (rgb_dim > 0): estimate_rgbd needs rgb "
-                    "(H, W, 3) and rgb_features (an RGBPointFeatures module)"
+                    "(H, W, 3)"
+                    + (
+                        ""
+                        if self.config.rgb == "colour"
+                        else " and rgb_features (an RGBPointFeatures module)"
+                    )
                 )
-            img = torch.as_tensor(np.asarray(rgb)).permute(2, 0, 1)[None].to(dev, dtype) / 255
+            img = torch.as_tensor(np.array(rgb)).permute(2, 0, 1)[None].to(dev, dtype) / 255
             uv = obs.pixels[idx].to(dev, dtype)[None]
             feats = rgb_features(img, uv)
         return self.estimate(pts, generator=generator, rgb_feats=feats)

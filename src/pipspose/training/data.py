@@ -29,6 +29,7 @@ from tqdm import tqdm
 from pipspose.data.types import Sample
 from pipspose.errors import DataFormatError, InputError
 from pipspose.geometry.symmetry import NOCS_CLASS_IDS
+from pipspose.nn.colour import colour_features, rgb_input_dim
 
 __all__ = [
     "DEFAULT_SYM_STEPS",
@@ -67,6 +68,9 @@ class TrainingSet:
         category: the category name (NOCS) or ``"obj_<id>"`` (BOP).
         diagonal: the diagonal the grids use: the category mean (category level) or
             ``nan`` when every object uses its own (instance level).
+        point_feats: ``(S, N, C)`` float32 per-point RGB features the field fuses
+            (``RunConfig.rgb = "colour"``: :func:`pipspose.nn.colour.colour_features`
+            of each point's pixel), or ``None`` (geometry only).
     """
 
     points: torch.Tensor
@@ -80,6 +84,7 @@ class TrainingSet:
     sources: list[str] = field(default_factory=list)
     category: str = ""
     diagonal: float = float("nan")
+    point_feats: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         S = self.points.shape[0]
@@ -106,6 +111,16 @@ class TrainingSet:
             raise InputError(
                 f"TrainingSet.sym_rotations must be ({S} or 1, M, 3, 3), got {tuple(sym.shape)}"
             )
+        pf = self.point_feats
+        if pf is not None and (
+            not isinstance(pf, torch.Tensor)
+            or pf.dim() != 3
+            or pf.shape[:2] != self.points.shape[:2]
+        ):
+            got = tuple(pf.shape) if isinstance(pf, torch.Tensor) else type(pf).__name__
+            raise InputError(
+                f"TrainingSet.point_feats must have shape ({S}, {self.num_points}, C), got {got}"
+            )
         if len(self.sources) != S:
             raise InputError(f"TrainingSet.sources must have {S} entries, got {len(self.sources)}")
 
@@ -126,6 +141,7 @@ class TrainingSet:
             f.name: getattr(self, f.name)[idx]
             for f in fields(self)
             if f.name not in ("sym_rotations", "sources", "category", "diagonal")
+            and getattr(self, f.name) is not None
         }
         return TrainingSet(
             **rows,
@@ -188,6 +204,7 @@ def training_set_from_samples(
     diagonal: float | None,
     sym_steps: int = DEFAULT_SYM_STEPS,
     side_factor: float = 2.0,
+    rgb: str = "none",
 ) -> TrainingSet:
     """Stack loader samples of one category into a :class:`TrainingSet`.
 
@@ -197,6 +214,8 @@ def training_set_from_samples(
             ``None`` for each object's own ``s`` (instance level).
         sym_steps: steps of a continuous symmetry axis.
         side_factor: grid side as a multiple of the diagonal (DESIGN.md: 2).
+        rgb: ``"none"`` or ``"colour"`` (:attr:`TrainingSet.point_feats` from each
+            sample's ``colors``; a sample without them is an error naming it).
     """
     if not samples:
         raise InputError(f"no samples of category {category!r} to build a training set from")
@@ -213,6 +232,15 @@ def training_set_from_samples(
     if diagonal is not None and not (np.isfinite(diagonal) and diagonal > 0):
         raise InputError(f"diagonal must be a positive number of metres, got {diagonal!r}")
     diag = s if diagonal is None else torch.full_like(s, float(diagonal))
+    feats = None
+    if rgb_input_dim(rgb) > 0:
+        missing = [smp.source for smp in samples if smp.colors is None]
+        if missing:
+            raise InputError(
+                f"rgb={rgb!r} needs each point's colour, but {len(missing)} of {len(samples)} "
+                f"samples have none (first: {missing[0]}); was the RGB image missing?"
+            )
+        feats = colour_features(np.stack([smp.colors for smp in samples]))
     return TrainingSet(
         points=points,
         R=stack(lambda smp: smp.R),
@@ -225,6 +253,7 @@ def training_set_from_samples(
         sources=[smp.source for smp in samples],
         category=category,
         diagonal=float("nan") if diagonal is None else float(diagonal),
+        point_feats=feats,
     )
 
 
@@ -311,6 +340,7 @@ def load_training_set(
     diagonal: float | None = None,
     sym_steps: int = DEFAULT_SYM_STEPS,
     progress: bool = False,
+    rgb: str = "none",
 ) -> TrainingSet:
     """Every instance of one category (NOCS) or object (BOP) of a split, in memory.
 
@@ -326,6 +356,7 @@ def load_training_set(
         diagonal: grid diagonal in metres; ``None``: the split's category mean
             (``nocs``) or each object's own (``bop``). Pass the training set's
             :attr:`TrainingSet.diagonal` when loading a test split.
+        rgb: the run's RGB input (``"none"`` | ``"colour"``, :mod:`pipspose.nn.colour`).
     Returns:
         :class:`TrainingSet` with ``points (S, N, 3)``.
     """
@@ -345,4 +376,4 @@ def load_training_set(
     else:
         raise InputError(f"fmt must be 'nocs' or 'bop', got {fmt!r}")
     log.info("%s: %d objects of %s, N=%d", where, len(samples), category, n_points)
-    return training_set_from_samples(samples, category, diagonal, sym_steps)
+    return training_set_from_samples(samples, category, diagonal, sym_steps, rgb=rgb)

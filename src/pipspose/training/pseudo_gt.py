@@ -213,7 +213,10 @@ def compute_pseudo_gt(
         u = torch.rand(B, Q, 3, generator=generator, dtype=ref.dtype).to(ref.device) - 0.5
         dense = centre[:, None] + side[:, None, None] * u
         queries = torch.cat([dense, centres], dim=1)  # the centres vote too: no empty voxel
-        out = teacher(pts, queries)
+        if data.point_feats is None:
+            out = teacher(pts, queries)
+        else:  # per-point RGB features (rgb="colour"), fused by the field
+            out = teacher(pts, queries, data.point_feats[sl].to(ref))
         if out.cov is None:
             raise InputError("the teacher returned no covariance; cannot label")
         cov = 0.5 * (out.cov + out.cov.transpose(-1, -2))

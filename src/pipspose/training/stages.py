@@ -48,6 +48,7 @@ from pipspose.losses.field import coordinate_mse
 from pipspose.losses.uncertainty import anisotropic_kl_loss, scalar_uncertainty_loss
 from pipspose.models.field import ImplicitField
 from pipspose.models.heads import covariance_factors
+from pipspose.nn.colour import rgb_input_dim
 from pipspose.training.checkpoint import load_checkpoint
 from pipspose.training.data import TrainingSet
 
@@ -162,6 +163,7 @@ def field_loss(
     sym_rotations: torch.Tensor,
     uncertainty: str,
     prior_std: float = DEFAULT_PRIOR_STD,
+    rgb_feats: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
     """Loss of a field on one batch: ``{"loss", "coord_mse", "trace"}`` scalars.
 
@@ -169,8 +171,9 @@ def field_loss(
         points: ``(B, N, 3)``. queries, target: ``(B, Q, 3)``.
         sym_rotations: ``(B or 1, M, 3, 3)``.
         uncertainty: ``"none"`` | ``"anisotropic"`` | ``"scalar"`` (the field's head).
+        rgb_feats: ``(B, N, C)`` per-point RGB features for a field with ``rgb_dim = C``.
     """
-    out = model(points, queries)
+    out = model(points, queries) if rgb_feats is None else model(points, queries, rgb_feats)
     tgt = symmetric_target(out.coords, target, sym_rotations)
     mse = coordinate_mse(out.coords, tgt).mean()
     logs: dict[str, torch.Tensor] = {"coord_mse": mse}
@@ -212,6 +215,8 @@ class FieldStage:
             before drawing the queries (the robustness study; at least 3 kept).
         pips: the cached PIPS points (required for the PIPS strategies).
         device: where batches are put.
+        rgb: the RGB input (``"none"`` | ``"colour"``); ``"colour"`` needs
+            ``data.point_feats`` and a field with ``rgb_dim = 3``.
     """
 
     data: TrainingSet
@@ -227,8 +232,17 @@ class FieldStage:
     pips_dropout: float = 0.0
     pips: PipsQueryCache | None = None
     device: torch.device = field(default_factory=lambda: torch.device("cpu"))
+    rgb: str = "none"
 
     def __post_init__(self) -> None:
+        dim = rgb_input_dim(self.rgb)
+        have = None if self.data.point_feats is None else int(self.data.point_feats.shape[2])
+        if self.field_cfg.rgb_dim != dim or (have or 0) != dim:
+            raise InputError(
+                f"rgb={self.rgb!r} needs field rgb_dim={dim} and training point features "
+                f"with {dim} channels; got rgb_dim={self.field_cfg.rgb_dim} and "
+                f"{'no point features' if have is None else f'{have} channels'}"
+            )
         if self.strategy not in STRATEGIES:
             raise InputError(f"strategy must be one of {list(STRATEGIES)}, got {self.strategy!r}")
         if self.strategy in PIPS_STRATEGIES and self.pips is None:
@@ -311,12 +325,15 @@ class FieldStage:
         share = self.batch_size // world_size
         sl = slice(rank * share, (rank + 1) * share)
         sym = d.sym_rotations if d.sym_rotations.shape[0] == 1 else d.sym_rotations[sl]
-        return {
+        out = {
             "points": points[sl].contiguous().to(self.device),
             "queries": queries[sl].contiguous().to(self.device),
             "target": target[sl].to(self.device),
             "sym": sym.to(self.device),
         }
+        if d.point_feats is not None:  # frame-independent scalars: not rotated
+            out["rgb"] = d.point_feats[sl].contiguous().to(self.device)
+        return out
 
     def loss_dict(
         self, model: torch.nn.Module, batch: Any, generator: torch.Generator
@@ -329,12 +346,15 @@ class FieldStage:
             batch["sym"],
             self.field_cfg.uncertainty,
             self.prior_std,
+            batch.get("rgb"),
         )
 
     def config_dict(self) -> dict[str, Any]:
         """Everything that must match to resume, and what :func:`load_field` needs."""
         d = self.data
+        extra = {} if self.rgb == "none" else {"rgb": self.rgb}  # old checkpoints lack it
         return {
+            **extra,
             "kind": "field",
             "field": self.field_cfg.to_dict(),
             "strategy": self.strategy,

@@ -90,7 +90,14 @@ def _upscale(rgb: np.ndarray, K: np.ndarray, min_width: int) -> tuple[np.ndarray
 
 
 @torch.no_grad()
-def scene_of(est: Any, points: np.ndarray, R: np.ndarray, t: np.ndarray, s: float) -> dict:
+def scene_of(
+    est: Any,
+    points: np.ndarray,
+    R: np.ndarray,
+    t: np.ndarray,
+    s: float,
+    rgb_feats: torch.Tensor | None = None,
+) -> dict:
     """The sampler's PIPS-C / PIPS-S points of one cloud and the student's camera-frame
     covariance at the points the estimator queries: ``P_S``, or its fallbacks ``P_C``
     (``#P_S < 3``) and the observed points (``#P_C < 3``), as in
@@ -100,6 +107,8 @@ def scene_of(est: Any, points: np.ndarray, R: np.ndarray, t: np.ndarray, s: floa
         est: a :class:`pipspose.pose.estimator.PoseEstimator`.
         points: ``(N, 3)`` observed points (metres). R ``(3, 3)``, t ``(3,)``, s: the
             estimated similarity (maps canonical covariances to the camera frame).
+        rgb_feats: ``(1, N, C)`` the field's RGB input for a field that fuses RGB
+            (:meth:`~pipspose.pose.estimator.PoseEstimator.sample_features`).
 
     Returns:
         ``{"pips_c": (C, 3), "pips_s": (S, 3), "cov_points": (M, 3), "cov": (M, 3, 3) or
@@ -124,7 +133,7 @@ def scene_of(est: Any, points: np.ndarray, R: np.ndarray, t: np.ndarray, s: floa
         q, where = pc, "PIPS-C"
     else:
         q, where = pts[0], "observed"
-    fo = est.field(pts, q[None], None)
+    fo = est.field(pts, q[None], rgb_feats)
     cov = None
     if fo.cov is not None:
         cov = canonical_cov_to_camera(fo.cov[0].double().cpu().numpy(), R, s)
@@ -230,7 +239,8 @@ def build_gallery(
             dtype = next(est.field.parameters()).dtype
             pts = torch.as_tensor(s.points[None], dtype=dtype, device=device)
             try:
-                pe = est.estimate(pts)
+                feats = est.sample_features([s])
+                pe = est.estimate(pts, rgb_feats=feats)
             except PipsposeError as err:
                 captions.append(f"{cat}: estimate failed ({err})")
                 continue
@@ -253,7 +263,7 @@ def build_gallery(
             # 3-D views: the first objects, preferring ones whose field saw PIPS-S
             weak = [j for j, v in enumerate(res.scenes) if len(v.pips_s) < 3]
             if len(res.scenes) < num_scenes or (src == "pips_s" and weak):
-                extra = scene_of(est, s.points.astype(np.float64), R, t, sc)
+                extra = scene_of(est, s.points.astype(np.float64), R, t, sc, feats)
                 scene = SceneData(
                     observed=s.points,
                     box_est=box_corners_camera(R, t, size),

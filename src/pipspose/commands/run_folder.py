@@ -1,0 +1,67 @@
+"""A run folder's ``run_config.json`` against the config of a new call: what may
+differ between calls on one folder, and the refusal that names every other difference.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from pipspose.configs.run_presets import LEGACY_DEFAULTS, RunConfig
+from pipspose.errors import DataFormatError
+
+__all__ = ["LOOSE_KEYS", "check_run_config"]
+
+#: RunConfig fields that may change between calls on one run folder: the trainer
+#: settings (steps, logging; checked per stage by the trainer), the student's switches
+#: (each variant trains into its own folder) and the categories (one folder each).
+LOOSE_KEYS = frozenset(
+    {
+        "teacher",
+        "sampler_train",
+        "student",
+        "student_strategy",
+        "student_uncertainty",
+        "student_backbone",
+        "sampler_warmup",
+        "categories",
+    }
+)
+
+
+def check_run_config(out: Path, cfg: RunConfig) -> None:
+    """Refuse a run folder made with another config, naming every differing setting
+    (dotted keys, e.g. ``sampler.h``); nothing in the folder is changed."""
+    from pipspose.training.checkpoint import config_diff, one_line
+
+    path = out / "run_config.json"
+    if not path.is_file():
+        return
+    try:
+        old = json.loads(path.read_text())
+        if not isinstance(old, dict):
+            raise ValueError(f"a JSON {type(old).__name__}, not an object")
+    except (OSError, ValueError) as err:
+        raise DataFormatError(
+            path,
+            f"unreadable run config ({one_line(err, 100)}); use a new --out folder, or delete "
+            "this file to adopt this command's config (each stage checkpoint still checks "
+            "its own)",
+        ) from None
+    new = cfg.to_dict()
+    old = {**LEGACY_DEFAULTS, **old}
+    old = {k: v for k, v in old.items() if k not in LOOSE_KEYS}
+    new = {k: v for k, v in new.items() if k not in LOOSE_KEYS}
+    # the preset first, then top-level settings, then nested ones
+    diffs = sorted(config_diff(old, new), key=lambda d: (d[0] != "preset", "." in d[0], d[0]))
+    if diffs:
+        shown = "; ".join(one_line(f"{k}: {a!r} -> {b!r}", 80) for k, a, b in diffs[:4])
+        if len(diffs) > 4:
+            shown += f"; and {len(diffs) - 4} more: " + ", ".join(k for k, _, _ in diffs[4:12])
+            shown += ", ..." if len(diffs) > 12 else ""
+        raise DataFormatError(
+            path,
+            f"this run folder was made with another config ({len(diffs)} settings differ: "
+            f"{shown}); use a new --out folder, or rerun with the settings it was made with "
+            f"(--preset {old.get('preset')})",
+        )
