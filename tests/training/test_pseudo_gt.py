@@ -89,7 +89,27 @@ def test_label_queries_by_hand() -> None:
     assert label_queries(tr, 0.6, "median").tolist() == [[True, True, False, False, False]]
     assert label_queries(tr * 1000, 0.6, "median").tolist() == [[True, True, False, False, False]]
     with pytest.raises(InputError, match="omega_mode"):
-        label_queries(tr, 0.5, "quantile")
+        label_queries(tr, 0.5, "mean")
+    # quantile: the 2 of 5 smallest traces, whatever their scale
+    assert label_queries(tr, 0.4, "quantile").tolist() == [[True, True, False, False, False]]
+    assert label_queries(tr.flip(-1) * 1e6, 0.4, "quantile").tolist() == [
+        [False, False, False, True, True]
+    ]
+    with pytest.raises(InputError, match="0 < omega < 1"):
+        label_queries(tr, 1.5, "quantile")
+
+
+def test_quantile_threshold_marks_the_same_fraction_for_any_teacher_calibration() -> None:
+    g = torch.Generator().manual_seed(0)
+    even = 1 + 0.1 * torch.rand(3, 1000, generator=g)  # a teacher with even uncertainty
+    spread = torch.rand(3, 1000, generator=g) ** 4  # and one with a long tail
+    for tr in (even, spread):
+        assert label_queries(tr, 0.25, "quantile").sum(-1).tolist() == [250, 250, 250]
+    # the median rule marks very different fractions for the two
+    fr = [float(label_queries(tr, 0.5, "median").float().mean()) for tr in (even, spread)]
+    assert fr[0] < 0.01 and fr[1] > 0.2
+    with pytest.raises(InputError, match="0 < omega < 1"):
+        SamplerConfig(h=8, omega=1.0, omega_mode="quantile")
 
 
 def test_vote_majority_and_ties() -> None:

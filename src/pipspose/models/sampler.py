@@ -105,7 +105,9 @@ class SamplerConfig:
     omega_mode: str = "median"
     """What omega thresholds: ``"median"``: ``tr(S S^T)`` divided by the object's
     median over its dense queries (unit-free, robust to how long the teacher trained);
-    ``"raw"``: ``tr(S S^T)`` itself, in canonical units (box diagonal 1)."""
+    ``"raw"``: ``tr(S S^T)`` itself, in canonical units (box diagonal 1);
+    ``"quantile"``: the ``omega`` fraction (``0 < omega < 1``) of each object's queries
+    with the smallest trace, whatever the teacher's calibration."""
     pgt_queries: int = 4096
     """Dense random queries per object when labelling (the teacher's query count)."""
     pgt_batch: int = 8
@@ -131,10 +133,14 @@ class SamplerConfig:
             )
         if not 0 < self.rho < 1:
             raise InputError(f"rho must be in (0, 1), got {self.rho}")
-        if self.omega_mode not in ("median", "raw"):
-            raise InputError(f"omega_mode must be 'median' or 'raw', got {self.omega_mode!r}")
+        if self.omega_mode not in ("median", "raw", "quantile"):
+            raise InputError(
+                f"omega_mode must be 'median', 'raw' or 'quantile', got {self.omega_mode!r}"
+            )
         if not self.omega > 0:
             raise InputError(f"omega must be > 0, got {self.omega}")
+        if self.omega_mode == "quantile" and not self.omega < 1:
+            raise InputError(f"omega_mode='quantile' needs 0 < omega < 1, got {self.omega}")
         if not (self.side_factor > 0 and self.grid_diagonal >= 0 and self.noise_scale >= 0):
             raise InputError(
                 "side_factor must be > 0, grid_diagonal >= 0, noise_scale >= 0; got "

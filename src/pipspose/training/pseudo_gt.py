@@ -11,6 +11,10 @@ Decisions (the paper leaves them open):
   unit-free and stable across teachers trained for different times. ``"raw"``:
   ``tr(S S^T)`` itself, in canonical units (box diagonal 1; the field's Sigma is in the
   canonical frame). ``tr(S S^T) = tr(Sigma)`` for any uncertainty head.
+  ``"quantile"``: the ``omega`` fraction of each object's queries with the smallest
+  trace (``0 < omega < 1``), so the positive fraction is the same whatever the
+  teacher. The median ratio is not: the `small` preset's group-I teacher needed omega
+  0.8 to mark the share of voxels that 0.5 marked for tiny's (docs/decisions.md).
 * **Voting**: the queries of one object are ``pgt_queries`` uniform points in its cube
   *plus the V voxel centres*; a voxel is positive when strictly more than half of the
   queries inside it are positive. The centre's own vote means no voxel is empty, so
@@ -86,13 +90,13 @@ class VoteResult(NamedTuple):
 
 
 def label_queries(trace: torch.Tensor, omega: float, mode: str = "median") -> torch.Tensor:
-    """Positive queries: ``tr(S S^T) < omega`` (raw) or ``tr / median(tr) < omega``
-    (per object), see the module docstring.
+    """Positive queries: ``tr(S S^T) < omega`` (raw), ``tr / median(tr) < omega`` or
+    ``tr`` below its ``omega``-quantile (per object), see the module docstring.
 
     Args:
         trace: ``(B, Q)`` ``tr(Sigma)`` of every query.
         omega: threshold.
-        mode: ``"median"`` or ``"raw"``.
+        mode: ``"median"``, ``"raw"`` or ``"quantile"``.
     Returns:
         ``(B, Q)`` bool.
 
@@ -104,7 +108,14 @@ def label_queries(trace: torch.Tensor, omega: float, mode: str = "median") -> to
     if mode == "median":
         med = trace.median(dim=-1, keepdim=True).values.clamp_min(1e-30)
         return trace / med < omega
-    raise InputError(f"omega_mode must be 'median' or 'raw', got {mode!r}")
+    if mode == "quantile":
+        if not 0 < omega < 1:
+            raise InputError(f"omega_mode='quantile' needs 0 < omega < 1, got {omega}")
+        # k smallest per object (ties broken by position): exactly round(omega Q) positive
+        k = max(1, round(omega * trace.shape[-1]))
+        idx = trace.topk(k, dim=-1, largest=False).indices
+        return torch.zeros_like(trace, dtype=torch.bool).scatter_(-1, idx, True)
+    raise InputError(f"omega_mode must be 'median', 'raw' or 'quantile', got {mode!r}")
 
 
 def vote_voxels(index: torch.Tensor, positive: torch.Tensor, h: int) -> VoteResult:
