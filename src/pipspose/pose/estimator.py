@@ -451,7 +451,6 @@ class PoseEstimator(nn.Module):
             timings=Timings(t1 - t0, t2 - t1, t3 - t2),
         )
 
-    @torch.no_grad()
     def sample_features(self, samples: list[Any]) -> torch.Tensor | None:
         """The ``rgb_feats`` of loader samples for :meth:`estimate`: ``None`` for a
         geometry-only field, ``(B, N, 3)`` colour features for ``rgb="colour"``.
@@ -471,6 +470,7 @@ class PoseEstimator(nn.Module):
         feats = colour_features(np.stack([s.colors for s in samples]))
         return feats.to(self._device(), dtype)
 
+    @torch.no_grad()
     def estimate_rgbd(
         self,
         rgb: np.ndarray | torch.Tensor | None,
