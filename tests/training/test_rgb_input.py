@@ -18,7 +18,7 @@ from pipspose.commands.run_folder import check_run_config
 from pipspose.commands.train_cmd import run_training
 from pipspose.data.nocs import NocsDataset
 from pipspose.errors import DataFormatError, InputError
-from pipspose.nn.colour import colour_features, pixel_colours
+from pipspose.nn.colour import ColourPointFeatures, colour_features, pixel_colours
 from pipspose.pose.estimator import PoseEstimator
 from pipspose.training.checkpoint import load_checkpoint
 from pipspose.training.data import load_training_set, training_set_from_samples
@@ -122,6 +122,15 @@ def test_colour_run_trains_every_stage_and_the_estimator_uses_the_colours(
     depth = fr.depth_mm.astype(np.float64) / 1000
     pe = est.estimate_rgbd(fr.rgb, depth, fr.mask == inst, fr.K)
     assert pe.R.shape == (1, 3, 3)
+    seen = []
+
+    class Spy(torch.nn.Module):  # a feature module runs without autograd, like the field
+        def forward(self, image, uv):
+            seen.append(torch.is_grad_enabled())
+            return ColourPointFeatures()(image, uv)
+
+    est.estimate_rgbd(fr.rgb, depth, fr.mask == inst, fr.K, rgb_features=Spy())
+    assert seen == [False]
     with pytest.raises(InputError, match=r"needs rgb \(H, W, 3\)$"):
         est.estimate_rgbd(None, depth, fr.mask == inst, fr.K)
     # Changing the colours changes the estimate's field output: they are really used.
