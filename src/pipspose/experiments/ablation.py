@@ -107,6 +107,16 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
         f"(the paper: all of them){': reproduces' if wins == len(checks) else ''}"
     )
     notes += checks
+    # 5°5cm is 0 for most rows at CPU scale, so the rotation median is reported too.
+    rot = [
+        difference_verdict(full, r, "rot_err_median_deg", f"full has a lower rotation median "
+                           f"than {r['method']}", higher_better=False, scale=1.0, unit="deg")
+        for r in rows
+        if r["method"] not in (FULL, WITH_RGB, W_O_RGB_SAME)
+    ]  # fmt: skip
+    rot_wins = sum(c.endswith(": reproduces") for c in rot)
+    verdict += f"; it has a lower rotation median than {rot_wins} of {len(rot)}"
+    notes += rot
     ho_full = metric_row(res[FULL], ["acc_5deg5cm"], _HOLDOUT)
     ho_gcn = metric_row(res["w/o SO(3)-equivariance"], ["acc_5deg5cm"], _HOLDOUT)
     notes.append(
