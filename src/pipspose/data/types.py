@@ -119,7 +119,6 @@ class Batch:
         K, R: ``(B, 3, 3)`` float32. t, size: ``(B, 3)``. scale, visibility: ``(B,)``.
         rgb: ``(B, h, w, 3)`` uint8 when every sample has a crop of one size, else None.
         canonical: ``(B, N, 3)`` when every sample has one, else None.
-        colors: ``(B, N, 3)`` uint8 when every sample has them, else None.
         category, obj_id, symmetry, source: per-sample lists.
     """
 
@@ -137,7 +136,6 @@ class Batch:
     obj_id: list[int | None]
     symmetry: list[Symmetry]
     source: list[str]
-    colors: torch.Tensor | None = None
 
     def to(self, device: torch.device | str) -> Batch:
         """The same batch with every tensor on ``device``."""
@@ -183,9 +181,6 @@ def collate(samples: Sequence[Sample], dtype: torch.dtype = torch.float32) -> Ba
     canon = None
     if all(s.canonical is not None for s in samples):
         canon = stack("canonical")
-    colors = None
-    if all(s.colors is not None for s in samples):
-        colors = torch.as_tensor(np.stack([s.colors for s in samples]))
     return Batch(
         points=stack("points"),
         pixels=stack("pixels"),
@@ -201,7 +196,6 @@ def collate(samples: Sequence[Sample], dtype: torch.dtype = torch.float32) -> Ba
         obj_id=[s.obj_id for s in samples],
         symmetry=[s.symmetry for s in samples],
         source=[s.source for s in samples],
-        colors=colors,
     )
 
 

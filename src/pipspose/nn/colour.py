@@ -30,6 +30,7 @@ __all__ = [
     "colour_features",
     "pixel_colours",
     "rgb_input_dim",
+    "sample_colour_features",
 ]
 
 #: Values of ``RunConfig.rgb``: ``"none"`` (geometry only, every preset) or
@@ -62,6 +63,19 @@ def colour_features(colors: torch.Tensor | np.ndarray) -> torch.Tensor:
     if c.dim() < 2 or c.shape[-1] != 3:
         raise InputError(f"colours must have shape (*, N, 3), got {tuple(c.shape)}")
     return c.to(torch.float32) / 127.5 - 1.0
+
+
+def sample_colour_features(samples: list) -> torch.Tensor:
+    """``(B, N, 3)`` float32 colour features of loader samples
+    (:attr:`pipspose.data.types.Sample.colors`); a sample without colours is an error
+    naming it."""
+    missing = [s.source for s in samples if getattr(s, "colors", None) is None]
+    if missing:
+        raise InputError(
+            f"the colour RGB input needs each point's colour, but {len(missing)} of "
+            f"{len(samples)} samples have none (first: {missing[0]}); was the RGB image missing?"
+        )
+    return colour_features(np.stack([s.colors for s in samples]))
 
 
 def pixel_colours(rgb: np.ndarray, pixels: np.ndarray | torch.Tensor) -> np.ndarray:

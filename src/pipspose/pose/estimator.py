@@ -38,7 +38,7 @@ from torch import nn
 from pipspose.data.pointsample import subsample_indices
 from pipspose.errors import DataFormatError, DegenerateInputError, InputError
 from pipspose.geometry.camera import backproject
-from pipspose.nn.colour import ColourPointFeatures, colour_features, rgb_input_dim
+from pipspose.nn.colour import ColourPointFeatures, rgb_input_dim, sample_colour_features
 from pipspose.pose.predict import box_extents, fit_similarities
 from pipspose.pose.queries import (
     MIN_QUERIES,
@@ -460,15 +460,8 @@ class PoseEstimator(nn.Module):
         """
         if self.config.rgb == "none":
             return None
-        missing = [s.source for s in samples if getattr(s, "colors", None) is None]
-        if missing:
-            raise InputError(
-                f"the field fuses each point's colour (rgb='colour'), but {len(missing)} "
-                f"sample(s) have none (first: {missing[0]})"
-            )
         dtype = next(self.field.parameters(), torch.zeros(())).dtype
-        feats = colour_features(np.stack([s.colors for s in samples]))
-        return feats.to(self._device(), dtype)
+        return sample_colour_features(samples).to(self._device(), dtype)
 
     @torch.no_grad()
     def estimate_rgbd(

@@ -29,7 +29,7 @@ from tqdm import tqdm
 from pipspose.data.types import Sample
 from pipspose.errors import DataFormatError, InputError
 from pipspose.geometry.symmetry import NOCS_CLASS_IDS
-from pipspose.nn.colour import colour_features, rgb_input_dim
+from pipspose.nn.colour import rgb_input_dim, sample_colour_features
 
 __all__ = [
     "DEFAULT_SYM_STEPS",
@@ -232,15 +232,7 @@ def training_set_from_samples(
     if diagonal is not None and not (np.isfinite(diagonal) and diagonal > 0):
         raise InputError(f"diagonal must be a positive number of metres, got {diagonal!r}")
     diag = s if diagonal is None else torch.full_like(s, float(diagonal))
-    feats = None
-    if rgb_input_dim(rgb) > 0:
-        missing = [smp.source for smp in samples if smp.colors is None]
-        if missing:
-            raise InputError(
-                f"rgb={rgb!r} needs each point's colour, but {len(missing)} of {len(samples)} "
-                f"samples have none (first: {missing[0]}); was the RGB image missing?"
-            )
-        feats = colour_features(np.stack([smp.colors for smp in samples]))
+    feats = sample_colour_features(samples) if rgb_input_dim(rgb) > 0 else None
     return TrainingSet(
         points=points,
         R=stack(lambda smp: smp.R),
