@@ -190,7 +190,7 @@ def test_gcn3d_student_with_fake_pips_trains(mugs: TrainingSet, tmp_path: Path) 
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("preset", ["tiny", "small", "cpu", "paper"])
+@pytest.mark.parametrize("preset", ["tiny", "small", "cpu", "medium", "paper"])
 def test_every_preset_trains_two_iterations(preset: str, mini_data: Path, tmp_path: Path) -> None:
     """The preset's networks, at their sizes, on a small batch (nerfstudio-style)."""
     cfg = run_preset(preset)

@@ -39,7 +39,7 @@ from pipspose.training.stages import (
     StudentStage,
     TeacherStage,
 )
-from pipspose.utils.atomic import atomic_write_bytes, atomic_write_json
+from pipspose.utils.atomic import atomic_write_bytes, atomic_write_json, file_lock
 
 __all__ = [
     "add_parser",
@@ -506,7 +506,14 @@ def run_training(
 
 def _append_summary(path: Path, entry: dict[str, Any]) -> None:
     """Append ``entry`` to the JSON list at ``path``; an unreadable file is kept beside
-    it (``.unreadable``) and a new list started."""
+    it (``.unreadable``) and a new list started. The read and the write hold
+    ``<path>.lock``, so concurrent ``run_training`` calls on one folder (different
+    student stages) keep every entry."""
+    with file_lock(path.with_name(path.name + ".lock")):
+        _append_unlocked(path, entry)
+
+
+def _append_unlocked(path: Path, entry: dict[str, Any]) -> None:
     old: list[Any] = []
     if path.is_file():
         try:

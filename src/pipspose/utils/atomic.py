@@ -75,3 +75,30 @@ def atomic_write_json(
 ) -> None:
     """Write ``obj`` as JSON to ``path`` atomically."""
     atomic_write_text(path, json.dumps(obj, indent=indent, default=default) + "\n", fsync)
+
+
+@contextlib.contextmanager
+def file_lock(path: str | os.PathLike) -> Iterator[None]:
+    """Hold an exclusive advisory lock on ``path`` (created if missing) for the block,
+    so that read-modify-write updates of a shared file from several processes (two
+    experiment drivers training students into one run folder) do not lose each other's
+    entries. POSIX ``flock``; where ``fcntl`` does not exist (Windows) the block runs
+    unlocked, as before, and concurrent writers must not share a folder.
+
+    >>> import tempfile, pathlib
+    >>> d = pathlib.Path(tempfile.mkdtemp())
+    >>> with file_lock(d / "x.lock"):
+    ...     (d / "x.lock").is_file()
+    True
+    """
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - Windows
+        yield
+        return
+    with open(path, "a+b") as f:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
