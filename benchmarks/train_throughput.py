@@ -2,7 +2,7 @@
 cache, student): steps/s and objects/s at the run presets' batch and query sizes.
 
     python3 -m pipspose data synth --preset tiny --format nocs --out /tmp/bench/data
-    python3 benchmarks/train_throughput.py --data /tmp/bench/data --presets tiny,cpu --json
+    python3 benchmarks/train_throughput.py --data /tmp/bench/data --presets tiny,small,medium --json
 
 The stages are the ones ``pipspose train all`` runs (:class:`TeacherStage`,
 :func:`compute_pseudo_gt`, :class:`SamplerStage`, :func:`build_pips_cache`,
@@ -168,7 +168,7 @@ def preset_rows(
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--data", required=True, help="a `pipspose data synth --format nocs` folder")
-    ap.add_argument("--presets", default="tiny,cpu", help="comma list of run presets")
+    ap.add_argument("--presets", default="tiny,small", help="comma list of run presets")
     ap.add_argument("--category", default="laptop")
     ap.add_argument("--objects", type=int, default=16, help="training objects used (first S)")
     ap.add_argument("--steps", type=int, default=3, help="timed steps per stage")
