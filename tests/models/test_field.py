@@ -6,6 +6,7 @@ from pipspose.errors import DegenerateInputError, InputError
 from pipspose.geometry.rotations import random_rotations, rotation_group
 from pipspose.models.field import ImplicitField, normalize_input, vn_neighborhood_max_pool
 from pipspose.models.heads import anisotropic_covariance
+from pipspose.testing import torch_threads
 from pipspose.testing.equivariance import equivariance_report
 
 # Small enough for fp64 checks over a whole group; K = 6, r = 4 needs N >= 97.
@@ -24,10 +25,8 @@ SMALL = dict(
 def _one_thread():
     # These models are small: on a shared 2-core box, intra-op threads only spin and
     # wait (measured 20x slower with 2 threads under load), so run them on one.
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+    with torch_threads(1):
+        yield
 
 
 def _net(dtype=torch.float64, **kw) -> ImplicitField:

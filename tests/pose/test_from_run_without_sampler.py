@@ -13,6 +13,7 @@ from pipspose.commands.train_cmd import resolve_config, run_training
 from pipspose.data.synthetic import generate as gen
 from pipspose.errors import DataFormatError, InputError
 from pipspose.pose.estimator import EstimatorConfig, PoseEstimator
+from pipspose.testing import torch_threads
 
 MINI = gen.SynthPreset(
     "mini_teacher_only",
@@ -32,12 +33,8 @@ def teacher_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     data, run = root / "data", root / "run"
     gen.generate_dataset(data, MINI, "nocs", seed=0, workers=1, progress=False, figure=False)
     cfg = resolve_config("tiny", data, ["laptop"], 2).replace(teacher_queries=64)
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
+    with torch_threads(1):
         run_training(cfg, "teacher", run, "cpu", False)
-    finally:
-        torch.set_num_threads(before)
     assert not (run / "laptop" / "sampler").exists()
     return run, data
 

@@ -20,6 +20,7 @@ from pipspose.data.nocs import NocsDataset
 from pipspose.errors import DataFormatError, InputError
 from pipspose.nn.colour import ColourPointFeatures, colour_features, pixel_colours
 from pipspose.pose.estimator import PoseEstimator
+from pipspose.testing import torch_threads
 from pipspose.training.checkpoint import load_checkpoint
 from pipspose.training.data import load_training_set, training_set_from_samples
 from pipspose.training.stages import TeacherStage
@@ -30,12 +31,8 @@ from tests.training.conftest import small_run_config
 def colour_run(mini_data: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     run = tmp_path_factory.mktemp("rgb_run") / "run"
     cfg = small_run_config(mini_data, categories=("mug",)).with_rgb("colour")
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
+    with torch_threads(1):
         run_training(cfg, "all", run, "cpu", False)
-    finally:
-        torch.set_num_threads(before)
     return run
 
 
