@@ -249,7 +249,7 @@ class SelectionStats(NamedTuple):
     ratio: float
     """Mean ``#P_S / #P_C`` (the realised sparsity; target ``rho``)."""
     c_accuracy: float
-    """Voxel accuracy of PIPS-C against the pseudo ground truth."""
+    """Voxel accuracy of PIPS-C against the pseudo ground truth (mean over objects)."""
     c_recall: float
     """Fraction of pseudo-GT positive voxels that PIPS-C predicts positive."""
     min_eig_selected: float
@@ -275,57 +275,26 @@ def evaluate_selection(
 ) -> SelectionStats:
     """Mechanics check of a trained sampler (eval mode, no Gumbel noise): realised
     sparsity and the stability of ``P_S`` against random subsets of ``P_C`` of the
-    same size, using the teacher's Sigma from the pseudo ground truth.
+    same size, using the teacher's Sigma from the pseudo ground truth. The means over
+    objects of :func:`pipspose.analysis.mechanics.selection_records` (one loop for both).
     """
-    was = model.training
-    model.eval()
-    dev = next(model.parameters()).device
-    n_c, n_s, acc, rec_hit, rec_all = [], [], [], 0.0, 0.0
-    sel, rnd, better = [], [], []
-    for a in range(0, len(data), batch_size):
-        idx = torch.arange(a, min(a + batch_size, len(data)))
-        b = {k: v.to(dev) for k, v in pgt.index(idx).items()}
-        out = model(data.points[idx].to(dev), b["grid_centre"], b["grid_side"])
-        ps = out.pos_c & (out.gate_hard > 0.5)
-        lab = b["labels"].bool()
-        n_c += out.pos_c.sum(-1).tolist()
-        n_s += ps.sum(-1).tolist()
-        acc.append(float((out.pos_c == lab).float().mean()))
-        rec_hit += float((out.pos_c & lab).sum())
-        rec_all += float(lab.sum())
-        pts, std, axes = b["stab_points"], b["std"], b["axes"]
-        for i in range(len(idx)):
-            k = int(ps[i].sum())
-            if k < 3:
-                continue
-            e_sel = float(
-                min_eigenvalue(pts[i : i + 1], std[i : i + 1], axes[i : i + 1], ps[i : i + 1])
-            )
-            cand = out.pos_c[i].nonzero()[:, 0]
-            masks = torch.zeros(num_random, ps.shape[1], dtype=torch.bool, device=dev)
-            for r in range(num_random):
-                pick = cand[torch.randperm(len(cand), generator=generator)[:k].to(dev)]
-                masks[r, pick] = True
-            e_rnd = min_eigenvalue(
-                pts[i].expand(num_random, -1, -1),
-                std[i].expand(num_random, -1, -1),
-                axes[i].expand(num_random, -1, -1, -1),
-                masks,
-            )
-            sel.append(e_sel)
-            rnd.append(float(e_rnd.mean()))
-            better.append(float((e_sel > e_rnd).float().mean()))
-    model.train(was)
-    mean = lambda x: float(sum(x) / len(x)) if x else float("nan")  # noqa: E731
-    ratios = [s / c for s, c in zip(n_s, n_c) if c > 0]
+    from pipspose.analysis.mechanics import selection_records
+
+    rec = selection_records(model, data, pgt, generator, num_random, batch_size)
+
+    def mean(x: torch.Tensor) -> float:
+        x = x[~torch.isnan(x)]
+        return float(x.mean()) if len(x) else float("nan")
+
+    gt_pos = float(rec["gt_pos"].sum())
     return SelectionStats(
-        n_c=mean(n_c),
-        n_s=mean(n_s),
-        ratio=mean(ratios),
-        c_accuracy=mean(acc),
-        c_recall=rec_hit / rec_all if rec_all else float("nan"),
-        min_eig_selected=mean(sel),
-        min_eig_random=mean(rnd),
-        frac_better=mean(better),
-        objects=len(sel),
+        n_c=mean(rec["n_c"]),
+        n_s=mean(rec["n_s"]),
+        ratio=mean(rec["ratio"]),
+        c_accuracy=mean(rec["c_acc"]),
+        c_recall=float(rec["c_hit"].sum()) / gt_pos if gt_pos else float("nan"),
+        min_eig_selected=mean(rec["eig_sel"]),
+        min_eig_random=mean(rec["eig_rand"]),
+        frac_better=mean(rec["better"]),
+        objects=int((~torch.isnan(rec["eig_sel"])).sum()),
     )
