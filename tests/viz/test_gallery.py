@@ -128,8 +128,11 @@ def test_gallery_of_a_trained_run_matches_eval(tiny_run: tuple[Path, Path]) -> N
         rec = by_src[it.name]
         Mp, Mg = np.array(rec["M_pred"]), np.array(rec["M_gt"])
         (obj,) = it.objects
-        assert obj["rot_err_deg"] == pytest.approx(float(rotation_errors_deg(Mp, Mg)), abs=1e-6)
-        assert obj["trans_err_cm"] == pytest.approx(float(translation_errors_cm(Mp, Mg)), abs=1e-6)
+        # eval runs 8 objects per forward, the gallery one: in float32 the two round
+        # differently once intra-op threads split the reductions (measured 1.7e-6 deg
+        # on a 120 deg error at OMP_NUM_THREADS=2), so agree to float32 precision.
+        assert obj["rot_err_deg"] == pytest.approx(float(rotation_errors_deg(Mp, Mg)), abs=1e-4)
+        assert obj["trans_err_cm"] == pytest.approx(float(translation_errors_cm(Mp, Mg)), abs=1e-4)
         assert obj["query_source"] == rec["query_source"]
         assert it.image.dtype == np.uint8 and it.image.shape[1] >= 320
     for sc in res.scenes:
