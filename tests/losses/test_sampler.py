@@ -6,6 +6,7 @@ import torch
 from pipspose.errors import InputError
 from pipspose.geometry.rotations import random_rotations
 from pipspose.losses.sampler import (
+    expected_size_gate,
     sparsity_kl,
     stability_loss,
     stability_matrix,
@@ -172,3 +173,47 @@ def test_stability_loss_equals_the_eigenvalue_form():
     C = A @ A.transpose(-1, -2) / 6
     ref = torch.exp(-torch.linalg.eigvalsh(C)).sum(-1)
     torch.testing.assert_close(stability_loss(C), ref, rtol=1e-10, atol=1e-12)
+
+
+def test_expected_size_gate_matches_the_training_selection_size():
+    """The top-k set has the size the noisy training gate selects on average, and it
+    holds the k largest logits of the candidates."""
+    g = torch.Generator().manual_seed(0)
+    logits = torch.randn(3, 400, generator=g) - 2.2  # all near sigma^-1(0.1)
+    cand = torch.rand(3, 400, generator=g) < 0.7
+    for s in (0.5, 1.0, 2.0):
+        sel = expected_size_gate(logits, cand, s)
+        assert not (sel & ~cand).any()
+        k = torch.round((torch.sigmoid(logits / s) * cand).sum(-1))
+        assert torch.equal(sel.sum(-1), k.to(torch.int64))
+        for b in range(3):
+            inside = logits[b][cand[b]]
+            chosen = logits[b][sel[b]]
+            assert float(chosen.min()) >= float(inside[~torch.isin(inside, chosen)].max())
+        # Monte Carlo of the training decision l + s * logistic > 0 (straight_through_gate)
+        draws = torch.stack(
+            [
+                straight_through_gate(logits * 1, torch.Generator().manual_seed(r), s, True)[0]
+                for r in range(400)
+            ]
+        ).detach()
+        mc = (draws * cand).sum(-1).mean(0)
+        assert torch.allclose(mc, k, atol=2.0)
+
+
+def test_expected_size_gate_edges():
+    logits = torch.tensor([[-5.0, -5.0, 3.0], [1.0, 2.0, 3.0]])
+    none = torch.zeros(2, 3, dtype=torch.bool)
+    assert not expected_size_gate(logits, none, 1.0).any()  # no candidates, nothing
+    all_c = torch.ones(2, 3, dtype=torch.bool)
+    # noise 0: the deterministic gate was trained on l > 0 itself
+    assert torch.equal(expected_size_gate(logits, all_c, 0.0), logits > 0)
+    # ties are broken by position, so the result is reproducible
+    flat = torch.zeros(1, 6)
+    assert expected_size_gate(flat, torch.ones(1, 6, dtype=torch.bool), 1.0).tolist() == [
+        [True, True, True, False, False, False]
+    ]
+    with pytest.raises(InputError, match="must both be"):
+        expected_size_gate(logits, all_c[:, :2], 1.0)
+    with pytest.raises(InputError, match="noise_scale"):
+        expected_size_gate(logits, all_c, -1.0)

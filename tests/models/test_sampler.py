@@ -114,6 +114,31 @@ def test_gate_init_fires_at_rate_rho() -> None:
     assert abs(sum(rates) / 3 - 0.2) < 0.03
 
 
+def test_eval_gate_keeps_the_training_sparsity_where_the_threshold_selects_nothing() -> None:
+    """At initialisation the gate fires at rate rho only through the noise (every logit
+    is sigma^-1(rho) < 0): the noiseless threshold selects no voxel, the default
+    expected-size rule about rho |P_C|, the voxels the gate ranks highest. The collapse
+    was measured on a trained `cpu` sampler (107 of 120 objects, docs/decisions.md)."""
+    torch.manual_seed(0)
+    net = PipsNet(_small(use_pips_c=False, rho=0.2)).eval()
+    pts, c, s = _inputs()
+    thr = net(pts, c, s, gate_rule="threshold")
+    exp = net(pts, c, s)
+    V = 8**3
+    assert int(thr.gate_hard.sum()) <= 0.01 * B * V
+    share = exp.gate_hard.sum(-1) / V
+    assert ((share > 0.1) & (share < 0.3)).all()
+    assert torch.equal(exp.gate_soft, thr.gate_soft)  # only the hard decision differs
+    assert (thr.gate_hard <= exp.gate_hard).all()  # everything over 0 is in the top k
+    with pytest.raises(InputError, match="gate_rule"):
+        net(pts, c, s, gate_rule="argmax")
+    # training mode samples l + s eta > 0 whatever the rule
+    net.train()
+    a = net(pts, c, s, generator=torch.Generator().manual_seed(3), gate_rule="threshold")
+    b = net(pts, c, s, generator=torch.Generator().manual_seed(3))
+    assert torch.equal(a.gate_hard, b.gate_hard)
+
+
 def test_sparsity_converges_to_rho_on_fixed_features() -> None:
     """The gate MLP alone, on fixed random voxel features, trained with Eq. (sparsity)
     from a gate that fires half the time: the realised #P_S / #P_C approaches rho."""

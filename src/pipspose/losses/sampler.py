@@ -76,6 +76,57 @@ def straight_through_gate(
     return hard + soft - soft.detach(), soft
 
 
+GATE_RULES = ("expected", "threshold")
+
+
+def expected_size_gate(
+    logits: torch.Tensor, candidates: torch.Tensor, noise_scale: float
+) -> torch.Tensor:
+    """The inference-time PIPS-S decision of a gate trained with logistic noise: per
+    object the ``k`` candidates with the largest logits, ``k = round(sum sigma(l / s))``
+    over the candidates.
+
+    During training a voxel is selected when ``l + s * eta > 0`` (``eta`` logistic), which
+    has probability ``sigma(l / s)``; the sparsity loss (Eq. sparsity) drives the
+    *expected* selection to ``rho |P_C|``. A gate can meet that with every logit below 0
+    and the noise doing the selecting, and then the noiseless threshold ``l > 0`` selects
+    nothing (measured: 107 of 120 training objects for one `cpu` sampler, session 5). The
+    top-``k`` set keeps the training-time size and the gate's ranking. ``noise_scale = 0``
+    (a gate trained without noise) is the threshold ``l > 0``.
+
+    Args:
+        logits: ``(B, V)`` gate logits ``G(F)``.
+        candidates: ``(B, V)`` bool, ``P_C``.
+        noise_scale: the training noise scale ``s`` (``SamplerConfig.noise_scale``).
+    Returns:
+        ``(B, V)`` bool, a subset of ``candidates``.
+
+    >>> l = torch.tensor([[-2.0, -2.5, -3.0, -1.0, 4.0]])
+    >>> c = torch.tensor([[True, True, True, True, False]])
+    >>> expected_size_gate(l, c, 1.0).tolist()  # sum sigma = 0.51 over P_C -> k = 1
+    [[False, False, False, True, False]]
+    >>> expected_size_gate(l, c, 0.0).tolist()  # threshold: no candidate has l > 0
+    [[False, False, False, False, False]]
+    """
+    if logits.shape != candidates.shape or logits.dim() != 2:
+        raise InputError(
+            f"logits and candidates must both be (B, V), got {tuple(logits.shape)} and "
+            f"{tuple(candidates.shape)}"
+        )
+    if noise_scale < 0:
+        raise InputError(f"noise_scale must be >= 0, got {noise_scale}")
+    cand = candidates.bool()
+    if noise_scale == 0:
+        return (logits > 0) & cand
+    p = torch.sigmoid(logits / noise_scale) * cand.to(logits.dtype)
+    k = torch.round(p.sum(-1)).to(torch.int64)  # (B,)
+    masked = logits.masked_fill(~cand, float("-inf"))
+    order = masked.argsort(dim=-1, descending=True, stable=True)
+    rank = torch.empty_like(order)
+    rank.scatter_(-1, order, torch.arange(order.shape[-1], device=order.device).expand_as(order))
+    return (rank < k[:, None]) & cand
+
+
 def sparsity_kl(
     gates: torch.Tensor, candidates: torch.Tensor, rho: float, eps: float = 1e-6
 ) -> torch.Tensor:

@@ -31,7 +31,7 @@ import torch
 from torch import nn
 
 from pipspose.errors import DataFormatError, DegenerateInputError, InputError
-from pipspose.losses.sampler import straight_through_gate
+from pipspose.losses.sampler import GATE_RULES, expected_size_gate, straight_through_gate
 from pipspose.models.voxel import UNet3D, point_to_voxel, scatter_to_grid, voxel_centres
 from pipspose.nn.gcn3d import GCN3DEncoder
 from pipspose.nn.propagation import interpolate, interpolation_weights
@@ -376,6 +376,7 @@ class PipsNet(nn.Module):
         generator: torch.Generator | None = None,
         rgb_feats: torch.Tensor | None = None,
         noise_scale: float | None = None,
+        gate_rule: str = "expected",
     ) -> SamplerOutput:
         """PIPS-C logits and PIPS-S gates of every voxel.
 
@@ -388,6 +389,12 @@ class PipsNet(nn.Module):
             rgb_feats: ``(B, N, C_rgb)`` or None (``rgb_dim = 0``).
             noise_scale: Gumbel noise scale for this call (the trainer anneals it);
                 None: ``cfg.noise_scale``.
+            gate_rule: the hard PIPS-S decision in eval mode: ``"expected"`` (default;
+                the top ``round(sum sigma(l / s))`` of ``P_C``, the training-time
+                selection's expected size, :func:`expected_size_gate`) or
+                ``"threshold"`` (``l > 0``, the noiseless Gumbel-softmax argmax, which
+                selects nothing when the noise did all the selecting in training).
+                Training mode always samples ``l + s eta > 0``.
         Returns:
             :class:`SamplerOutput` with ``V = h^3``.
 
@@ -397,6 +404,8 @@ class PipsNet(nn.Module):
         (torch.Size([2, 2, 512]), torch.Size([2, 512]), torch.Size([2, 512, 3]))
         """
         cfg = self.cfg
+        if gate_rule not in GATE_RULES:
+            raise InputError(f"gate_rule must be one of {list(GATE_RULES)}, got {gate_rule!r}")
         self._check(points, grid_centre, grid_side, rgb_feats)
         B, N, _ = points.shape
         h, V = cfg.h, cfg.h**3
@@ -435,7 +444,11 @@ class PipsNet(nn.Module):
         )  # Eqs. (gating1, gating2)
         # hard + soft - soft.detach() rounds some 1s to 1 - 6e-8; re-add the zero-valued
         # gradient path to the exact decision so gate_hard is exactly in {0, 1}.
-        hard = (soft > 0.5).to(soft.dtype) + (hard - hard.detach())
+        if self.training or gate_rule == "threshold":
+            decision = soft > 0.5
+        else:
+            decision = expected_size_gate(gate_logits, pos_c, cfg.noise_scale)
+        hard = decision.to(soft.dtype) + (hard - hard.detach())
         m = pos_c.to(hard.dtype)
         return SamplerOutput(
             logits_c=logits_c,
