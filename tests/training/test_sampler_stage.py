@@ -173,7 +173,9 @@ def test_evaluate_selection_fields(setup) -> None:
     model = SamplerStage(sampler_preset("tiny"), data, pgt).build_model()
     with torch.no_grad():
         model.head_c.bias.copy_(torch.tensor([0.0, 3.0]))
-        model.gate[-1].bias.fill_(3.0)  # select everything in P_C
+        # select everything in P_C: sigma(20) = 1, so even the expected-size
+        # inference gate keeps all of P_C (at 3.0 it keeps sigma(3) = 95 %)
+        model.gate[-1].bias.fill_(20.0)
     st = evaluate_selection(model, data, pgt, torch.Generator().manual_seed(0), num_random=3)
     assert st.n_c > 3 and st.n_s == st.n_c and st.ratio == 1.0
     assert 0 <= st.c_accuracy <= 1 and st.c_recall > 0.9
