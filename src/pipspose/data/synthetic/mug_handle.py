@@ -30,7 +30,7 @@ __all__ = ["FACE_RATIO", "SECTOR_RATIO", "handle_faces"]
 
 BINS = 36
 SECTOR_RATIO = 1.25
-FACE_RATIO = 1.08
+FACE_RATIO = 1.05
 _SAMPLES = 20000
 
 
