@@ -271,11 +271,19 @@ _TINY = RunConfig(
     student=_trainer(400, 20, 100),
 )
 
+_SMALL = _TINY.replace(
+    preset="small",
+    field=field_preset("tiny", group="I"),
+    sampler=_TINY.sampler.replace(omega=0.8),
+    teacher=_trainer(2000, 20, 500),
+    student=_trainer(1000, 20, 250),
+)
+
 #: Named presets. ``tiny``: ``train all`` on the tiny synthetic data in <= 15 min on a
 #: 2-core CPU (one category, measured in docs/performance.md); ``small``: the same data,
 #: group I and more steps (about half an hour of ``train all`` here, and it learns pose);
 #: ``cpu``: ``small`` with students trained to the teacher's accuracy (2000 steps), the
-#: CPU reference run: ``train all`` ~35 CPU-minutes, the main comparison ~1.6 CPU-hours;
+#: CPU reference run: ``train all`` ~36 CPU-minutes, the main comparison ~1.6 CPU-hours;
 #: ``medium``: 3 categories at N = 512 with the ``cpu`` field preset (~20 CPU-hours of
 #: ``train all``, measured; GPU or a long CPU run); ``paper``: the paper's sizes
 #: (N = 1024, 4096 teacher queries, h = 8, rho = 0.1, omega = 0.5 on the
@@ -290,25 +298,13 @@ RUN_PRESETS: dict[str, RunConfig] = {
     # omega 0.8: this teacher's uncertainty is far more even (25 % quantile of the
     # trace at 0.79 x the median, vs 0.50 for tiny's), so omega 0.5 marked 2.6 % of the
     # voxels and PIPS-S fell back on all 120 objects; 0.8 gives tiny's ~25 %.
-    "small": _TINY.replace(
-        preset="small",
-        field=field_preset("tiny", group="I"),
-        sampler=_TINY.sampler.replace(omega=0.8),
-        teacher=_trainer(2000, 20, 500),
-        student=_trainer(1000, 20, 250),
-    ),
+    "small": _SMALL,
     # small with 2000 student steps. At 1000 steps every student is undertrained (dense
     # random 52 deg median vs its teacher's 22 deg, 3 seeds), which confounds the sampling
     # comparison; at 2000 the dense student reached 19 deg (seed 0, docs/results.md).
-    # This was "medium" until session 5: that size was measured at ~20 CPU-hours for
+    # Until session 5 "cpu" held what is now "medium": measured at ~20 CPU-hours of
     # ``train all`` on this machine, not the "few hours" a CPU preset promises.
-    "cpu": _TINY.replace(
-        preset="cpu",
-        field=field_preset("tiny", group="I"),
-        sampler=_TINY.sampler.replace(omega=0.8),
-        teacher=_trainer(2000, 20, 500),
-        student=_trainer(2000, 20, 250),
-    ),
+    "cpu": _SMALL.replace(preset="cpu", student=_trainer(2000, 20, 250)),
     "medium": RunConfig(
         preset="medium",
         categories=("bottle", "laptop", "mug"),

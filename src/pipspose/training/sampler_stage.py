@@ -39,7 +39,7 @@ from pipspose.models.sampler import PipsNet, SamplerConfig, SamplerOutput
 from pipspose.training.data import TrainingSet, pick_indices
 from pipspose.training.pseudo_gt import PseudoGT
 
-__all__ = ["SamplerStage", "SelectionStats", "evaluate_selection", "min_eigenvalue"]
+__all__ = ["SamplerStage", "SelectionStats", "evaluate_selection"]
 
 #: Fewest candidates for which an object enters the PIPS-S losses.
 MIN_CANDIDATES = 3
@@ -213,30 +213,6 @@ def pips_losses(
         "c_acc": (pred == batch["labels"].long()).to(weights.dtype).mean(),
         "min_eig": ((lam * ok_s).sum() / ok_s.sum().clamp_min(1.0)).detach(),
     }
-
-
-def min_eigenvalue(
-    points: torch.Tensor, std: torch.Tensor, axes: torch.Tensor, mask: torch.Tensor
-) -> torch.Tensor:
-    """Smallest eigenvalue of the normalised stability matrix (trace 6) of the masked
-    points, the number the stability loss pushes up (1 is the best possible).
-
-    Args:
-        points: ``(B, V, 3)``; std ``(B, V, 3)``; axes ``(B, V, 3, 3)``.
-        mask: ``(B, V)`` bool.
-    Returns:
-        ``(B,)``.
-
-    >>> g = torch.Generator().manual_seed(0)
-    >>> p = torch.randn(1, 50, 3, generator=g)
-    >>> line = p * torch.tensor([1.0, 0.0, 0.0])  # collinear: rotation about x is free
-    >>> std, ax = torch.full((1, 50, 3), 0.1), torch.eye(3).expand(1, 50, 3, 3)
-    >>> m = torch.ones(1, 50, dtype=torch.bool)
-    >>> float(min_eigenvalue(p, std, ax, m)) > 0.1, float(min_eigenvalue(line, std, ax, m)) < 1e-4
-    (True, True)
-    """
-    C = stability_matrix(points, std, axes, mask.to(points.dtype))
-    return torch.linalg.eigvalsh(0.5 * (C + C.transpose(-1, -2)))[:, 0]
 
 
 class SelectionStats(NamedTuple):
