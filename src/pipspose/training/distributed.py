@@ -88,6 +88,13 @@ def barrier(info: DistInfo) -> None:
 
 
 def shutdown(info: DistInfo) -> None:
-    """Leave the process group."""
+    """Leave the process group, after every process has reached this point.
+
+    Without the barrier a rank that finishes first tears its gloo connections down while
+    another rank is still writing (rank 0 saves checkpoints); the peer's gloo thread then
+    aborts the process ("terminate called without an active exception", measured: 1 of 40
+    two-process runs under CPU load, 0 of 80 with the barrier).
+    """
     if info.world_size > 1 and dist.is_initialized():
+        dist.barrier()
         dist.destroy_process_group()
