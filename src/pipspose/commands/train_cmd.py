@@ -32,6 +32,7 @@ from pipspose.configs.run_presets import RUN_PRESETS, RunConfig, run_preset
 from pipspose.errors import DataFormatError, InputError, PipsposeError
 from pipspose.nn.colour import RGB_INPUTS
 from pipspose.training.data import TrainingSet, load_training_set
+from pipspose.training.distributed import DistInfo, barrier, init_distributed, shutdown
 from pipspose.training.stages import (
     PIPS_STRATEGIES,
     STRATEGIES,
@@ -253,13 +254,13 @@ def build_pips_cache(
 
 
 def _train_category(
-    cfg: RunConfig, what: str, out: Path, category: str, device: torch.device, progress: bool
+    cfg: RunConfig, what: str, out: Path, category: str, info: DistInfo, progress: bool
 ) -> list[dict[str, Any]]:
-    from pipspose.training.distributed import DistInfo
     from pipspose.training.sampler_stage import SamplerStage
     from pipspose.training.trainer import TrainerConfig, train
 
-    info = DistInfo(device=device)
+    device = info.device
+    progress = progress and info.is_main
     cat_dir = out / category
     t0 = time.perf_counter()
     data = load_training_set(
@@ -330,7 +331,7 @@ def _train_category(
     if cfg.student_strategy == "pips_s_no_c":
         sampler_cfgs.append(("sampler_no_c", cfg.sampler.replace(use_pips_c=False)))
     if what in ("sampler", "all"):
-        pgt, row = _pseudo_gt(cfg, out, cat_dir, data, device, progress)
+        pgt, row = _pseudo_gt(cfg, out, cat_dir, data, info, progress)
         rows.append(row)
         for name, scfg in sampler_cfgs:
             stage = SamplerStage(
@@ -407,12 +408,13 @@ def _pseudo_gt(
     out: Path,
     cat_dir: Path,
     data: TrainingSet,
-    device: torch.device,
+    info: DistInfo,
     progress: bool,
 ) -> tuple[Any, dict[str, Any]]:
     """The category's pseudo ground truth: read from ``pseudo_gt.pt`` when it is there
     (checked against the run's ``h``, ``omega``, the training objects and, when the
-    teacher is there, its step), else made with the finished teacher and saved.
+    teacher is there, its step), else made with the finished teacher and saved (with
+    several processes rank 0 makes it, the others wait and read it).
 
     Without a teacher an existing artifact is used as it is (it can be shipped as a
     dataset artifact); without both, the error names the artifact and the commands
@@ -439,10 +441,12 @@ def _pseudo_gt(
         )
     if teacher_ckpt.is_file():
         expected["teacher_step"] = _need_teacher(cat_dir, cfg, out)
+    if not pgt_path.is_file() and not info.is_main:
+        barrier(info)  # rank 0 makes it (below), then joins this barrier
     if pgt_path.is_file():
         pgt = load_pseudo_gt(pgt_path, expected=expected)
     else:
-        teacher = load_field(teacher_ckpt, map_location=device)
+        teacher = load_field(teacher_ckpt, map_location=info.device)
         pgt = compute_pseudo_gt(
             teacher,
             data,
@@ -452,6 +456,7 @@ def _pseudo_gt(
             progress=progress,
         )
         save_pseudo_gt(pgt_path, pgt)
+        barrier(info)
     row = {
         "category": cat_dir.name,
         "stage": "pseudo_gt",
@@ -479,28 +484,33 @@ def run_training(
         raise DataFormatError(data, "dataset folder not found (make one: pipspose data synth)")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    joins = torch.distributed.is_available() and not torch.distributed.is_initialized()
+    info = init_distributed(device)
     check_run_config(out, cfg)
     rc_path = out / "run_config.json"
     previous = rc_path.read_bytes() if rc_path.is_file() else None
     had_artifacts = any(p.is_dir() for p in out.iterdir())
-    atomic_write_json(rc_path, cfg.to_dict())
-    from pipspose.training.distributed import init_distributed
-
-    dev = init_distributed(device).device
+    barrier(info)  # every rank has checked the folder before rank 0 claims it
+    if info.is_main:
+        atomic_write_json(rc_path, cfg.to_dict())
     rows: list[dict[str, Any]] = []
     try:
         for category in cfg.categories:
-            rows += _train_category(cfg, what, out, category, dev, progress)
+            rows += _train_category(cfg, what, out, category, info, progress)
     except PipsposeError:
         # A refused or diverged call leaves the folder's record as it found it, so that
         # the command that made the folder still runs; a new folder keeps this call's
         # record (it claims the folder for this config).
-        if previous is not None:
-            atomic_write_bytes(rc_path, previous)
-        elif had_artifacts:
-            rc_path.unlink(missing_ok=True)
+        if info.is_main:
+            if previous is not None:
+                atomic_write_bytes(rc_path, previous)
+            elif had_artifacts:
+                rc_path.unlink(missing_ok=True)
         raise
-    _append_summary(out / "train_summary.json", {"what": what, "rows": rows})
+    if info.is_main:
+        _append_summary(out / "train_summary.json", {"what": what, "rows": rows})
+    if joins:  # leave a process group only if this call joined it
+        shutdown(info)
     return rows
 
 

@@ -8,6 +8,7 @@ Without those variables everything runs as a single process (rank 0 of 1).
 
 from __future__ import annotations
 
+import logging
 import os
 from dataclasses import dataclass
 
@@ -15,6 +16,8 @@ import torch
 import torch.distributed as dist
 
 from pipspose.errors import InputError
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -57,14 +60,44 @@ def init_distributed(device: str = "cpu", init_method: str | None = None) -> Dis
     return DistInfo(rank=rank, world_size=world, local_rank=local, device=dev)
 
 
+def sync_batch_norm(model: torch.nn.Module, info: DistInfo) -> torch.nn.Module:
+    """Make ``model``'s batch norms take their statistics over every process's share of
+    the batch (``torch.nn.SyncBatchNorm``), so that N processes train what one process
+    trains on the combined batch. In place (the parameters stay the same objects, so an
+    optimizer made before still holds them; the state-dict keys do not change).
+
+    Only on CUDA with several processes: PyTorch's SyncBatchNorm has no CPU kernel, so
+    with gloo on the CPU each rank normalises over its own share (measured on the
+    teacher, 2 ranks x 1 object: parameters 0.22 apart in L2 after 2 steps, where one
+    step moves them 1.0; 8e-7 with the batch norms taken out).
+    """
+    if info.world_size == 1 or info.device.type != "cuda":
+        return model
+    return torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
+
+
 def wrap_model(model: torch.nn.Module, info: DistInfo) -> torch.nn.Module:
-    """Wrap ``model`` in DDP when running with several processes."""
+    """Wrap ``model`` in DDP when running with several processes (batch norms
+    synchronised on CUDA, see :func:`sync_batch_norm`)."""
     if info.world_size == 1:
         return model
     from torch.nn.parallel import DistributedDataParallel
 
+    if info.device.type == "cuda":
+        model = sync_batch_norm(model, info)
+    else:
+        _warn_per_rank_batch_norm(model)
     ids = [info.device.index] if info.device.type == "cuda" else None
     return DistributedDataParallel(model, device_ids=ids)
+
+
+def _warn_per_rank_batch_norm(model: torch.nn.Module) -> None:
+    if any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm) for m in model.modules()):
+        log.warning(
+            "DDP on the CPU: batch norms take their statistics over each process's share "
+            "of the batch (PyTorch has no CPU SyncBatchNorm), so the run is close to, not "
+            "equal to, one process on the combined batch"
+        )
 
 
 def unwrap_model(model: torch.nn.Module) -> torch.nn.Module:

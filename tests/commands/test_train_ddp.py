@@ -1,0 +1,113 @@
+"""``pipspose train`` under torchrun: two processes (gloo, CPU) train the same teacher
+as one process with the combined batch, rank 0 alone writes the folder's records, and
+the whole pipeline (teacher, pseudo ground truth made by rank 0 and read by rank 1,
+sampler, student) runs."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+import torch
+
+from pipspose.training.checkpoint import load_checkpoint
+from tests.training.conftest import make_mini_dataset
+
+ROOT = Path(__file__).resolve().parents[2]
+
+_WORKER = textwrap.dedent(
+    """
+    import sys
+    from pathlib import Path
+    import os, torch
+    if os.environ.get("PIPSPOSE_TEST_NO_BN"):
+        # On the CPU each rank's batch norms see only its share of the batch (no CPU
+        # SyncBatchNorm), the one thing that keeps 2 ranks from equalling 1 process.
+        torch.nn.BatchNorm1d = lambda c: torch.nn.Identity()
+    from pipspose.commands.train_cmd import run_training
+    from tests.training.conftest import small_run_config
+    data, out, what, steps = sys.argv[1:5]
+    cfg = small_run_config(Path(data), categories=("mug",), student_strategy="pips_s")
+    cfg = cfg.with_max_steps(int(steps))
+    run_training(cfg, what, out, progress=False)
+    """
+)
+
+
+@pytest.fixture(scope="module")
+def mini_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return make_mini_dataset(tmp_path_factory.mktemp("mini_ddp"))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _launch(
+    data: Path, out: Path, what: str, world: int, steps: int = 2, no_bn: bool = False
+) -> None:
+    """Run the worker as ``world`` processes with torchrun's environment variables."""
+    port = _free_port()
+    procs = []
+    for rank in range(world):
+        env = {k: v for k, v in os.environ.items() if k not in ("RANK", "WORLD_SIZE")}
+        env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
+        env["OMP_NUM_THREADS"] = "1"
+        if no_bn:
+            env["PIPSPOSE_TEST_NO_BN"] = "1"
+        if world > 1:
+            env.update(
+                RANK=str(rank),
+                WORLD_SIZE=str(world),
+                LOCAL_RANK=str(rank),
+                MASTER_ADDR="127.0.0.1",
+                MASTER_PORT=str(port),
+            )
+        procs.append(
+            subprocess.Popen(
+                [sys.executable, "-c", _WORKER, str(data), str(out), what, str(steps)],
+                env=env,
+                cwd=ROOT,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+        )
+    for rank, p in enumerate(procs):
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 0, f"rank {rank}: {err}"
+
+
+def test_two_processes_train_the_one_process_teacher_without_batch_norm(mini_data: Path, tmp_path: Path) -> None:
+    _launch(mini_data, tmp_path / "one", "teacher", world=1, no_bn=True)
+    _launch(mini_data, tmp_path / "two", "teacher", world=2, no_bn=True)
+    _launch(mini_data, tmp_path / "one_step", "teacher", world=1, steps=1, no_bn=True)
+    a = load_checkpoint(tmp_path / "one" / "mug" / "teacher" / "checkpoint.pt")
+    b = load_checkpoint(tmp_path / "two" / "mug" / "teacher" / "checkpoint.pt")
+    c = load_checkpoint(tmp_path / "one_step" / "mug" / "teacher" / "checkpoint.pt")
+    assert a.step == b.step == 2 and c.step == 1
+    close = lambda x, y: all(  # noqa: E731
+        torch.allclose(x.model[k], y.model[k], rtol=1e-4, atol=1e-6) for k in x.model
+    )
+    assert close(a, b)
+    assert not close(a, c)  # one step moves the weights past the tolerance
+    rows = json.loads((tmp_path / "two" / "train_summary.json").read_text())
+    assert len(rows) == 1, "rank 1 must not append its own summary entry"
+    assert [r["stage"] for r in rows[0]["rows"]] == ["load", "teacher"]
+
+
+def test_two_processes_run_the_whole_pipeline(mini_data: Path, tmp_path: Path) -> None:
+    _launch(mini_data, tmp_path, "all", world=2)
+    for stage in ("teacher", "sampler", "student"):
+        assert load_checkpoint(tmp_path / "mug" / stage / "checkpoint.pt").step == 2
+    assert (tmp_path / "mug" / "pseudo_gt.pt").is_file()
+    rows = json.loads((tmp_path / "train_summary.json").read_text())
+    assert len(rows) == 1
+    assert {r["stage"] for r in rows[0]["rows"]} >= {"teacher", "pseudo_gt", "sampler", "student"}
