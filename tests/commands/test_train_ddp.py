@@ -85,7 +85,9 @@ def _launch(
         assert p.returncode == 0, f"rank {rank}: {err}"
 
 
-def test_two_processes_train_the_one_process_teacher_without_batch_norm(mini_data: Path, tmp_path: Path) -> None:
+def test_two_processes_train_the_one_process_teacher_without_batch_norm(
+    mini_data: Path, tmp_path: Path
+) -> None:
     _launch(mini_data, tmp_path / "one", "teacher", world=1, no_bn=True)
     _launch(mini_data, tmp_path / "two", "teacher", world=2, no_bn=True)
     _launch(mini_data, tmp_path / "one_step", "teacher", world=1, steps=1, no_bn=True)

@@ -11,6 +11,7 @@ The ``tiny`` preset is swapped for a shrunk copy (4 steps per stage, a checkpoin
 from __future__ import annotations
 
 import hashlib
+import json
 import shutil
 import subprocess
 import sys
@@ -325,3 +326,32 @@ def test_kill_9_mid_stage_then_rerun_gives_the_undisturbed_run(
     assert len(keys) == len(set(keys)) and {int(k[0]) for k in keys} == {1, 2, 3, 4}
     a = load_pseudo_gt(out / "laptop" / "pseudo_gt.pt")
     assert torch.equal(a.labels, load_pseudo_gt(base / "laptop" / "pseudo_gt.pt").labels)
+
+
+def test_a_stopped_call_keeps_the_records_of_its_finished_stages(
+    data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The efficiency table reads stage wall times from the summary: a call stopped in
+    the sampler stage must still have written its teacher and pseudo-GT rows."""
+    from pipspose.training import sampler_stage
+
+    monkeypatch.setitem(run_presets.RUN_PRESETS, "tiny", fast_preset(data))
+
+    def stop(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sampler_stage.SamplerStage, "loss_dict", stop)
+    assert main(_argv("all", data, tmp_path / "run")) == 130  # "interrupted"
+    entries = json.loads((tmp_path / "run" / "train_summary.json").read_text())
+    assert len(entries) == 1
+    stages = [r["stage"] for r in entries[0]["rows"]]
+    assert stages == ["load", "teacher", "pseudo_gt"]
+    assert entries[0]["rows"][1]["wall_s"] > 0
+    # The rerun finishes and adds one entry of its own (the teacher skipped).
+    monkeypatch.undo()
+    monkeypatch.setitem(run_presets.RUN_PRESETS, "tiny", fast_preset(data))
+    assert main(_argv("all", data, tmp_path / "run")) == 0
+    entries = json.loads((tmp_path / "run" / "train_summary.json").read_text())
+    assert len(entries) == 2 and entries[0]["call"] != entries[1]["call"]
+    rerun = {r["stage"]: r for r in entries[1]["rows"]}
+    assert rerun["teacher"]["skipped"] and "student" in rerun

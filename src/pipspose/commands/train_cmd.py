@@ -22,6 +22,8 @@ import dataclasses
 import json
 import logging
 import time
+import uuid
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -254,8 +256,16 @@ def build_pips_cache(
 
 
 def _train_category(
-    cfg: RunConfig, what: str, out: Path, category: str, info: DistInfo, progress: bool
-) -> list[dict[str, Any]]:
+    cfg: RunConfig,
+    what: str,
+    out: Path,
+    category: str,
+    info: DistInfo,
+    progress: bool,
+    record: Callable[[dict[str, Any]], None],
+) -> None:
+    """Train ``what`` for one category; every row (load, each stage, pseudo GT, PIPS
+    cache) goes to ``record`` as soon as that step is done."""
     from pipspose.training.sampler_stage import SamplerStage
     from pipspose.training.trainer import TrainerConfig, train
 
@@ -274,19 +284,19 @@ def _train_category(
         progress=progress,
         rgb=cfg.rgb,
     )
-    rows: list[dict[str, Any]] = [
+    record(
         {
             "category": category,
             "stage": "load",
             "wall_s": time.perf_counter() - t0,
             "objects": len(data),
         }
-    ]
+    )
 
     def run(stage: Any, tcfg: TrainerConfig) -> None:
         done = _finished_stage(cat_dir, stage, tcfg.max_steps)
         if done is not None:  # skip it: no new log rows, event files or checkpoint
-            rows.append(
+            record(
                 {
                     "category": category,
                     "stage": stage.name,
@@ -301,7 +311,7 @@ def _train_category(
             return
         tcfg = dataclasses.replace(tcfg, seed=cfg.seed, progress=progress)
         res = train(stage, tcfg, cat_dir, info)
-        rows.append(
+        record(
             {
                 "category": category,
                 "stage": stage.name,
@@ -332,7 +342,7 @@ def _train_category(
         sampler_cfgs.append(("sampler_no_c", cfg.sampler.replace(use_pips_c=False)))
     if what in ("sampler", "all"):
         pgt, row = _pseudo_gt(cfg, out, cat_dir, data, info, progress)
-        rows.append(row)
+        record(row)
         for name, scfg in sampler_cfgs:
             stage = SamplerStage(
                 scfg,
@@ -390,7 +400,7 @@ def _train_category(
                 )
             t2 = time.perf_counter()
             stage.pips = build_pips_cache(sck, data, strategy)
-            rows.append(
+            record(
                 {
                     "category": category,
                     "stage": f"pips_cache_{strategy}",
@@ -400,7 +410,6 @@ def _train_category(
                 }
             )
         run(stage, cfg.student)
-    return rows
 
 
 def _pseudo_gt(
@@ -443,7 +452,8 @@ def _pseudo_gt(
         expected["teacher_step"] = _need_teacher(cat_dir, cfg, out)
     if not pgt_path.is_file() and not info.is_main:
         barrier(info)  # rank 0 makes it (below), then joins this barrier
-    if pgt_path.is_file():
+    reused = pgt_path.is_file()
+    if reused:
         pgt = load_pseudo_gt(pgt_path, expected=expected)
     else:
         teacher = load_field(teacher_ckpt, map_location=info.device)
@@ -460,6 +470,7 @@ def _pseudo_gt(
     row = {
         "category": cat_dir.name,
         "stage": "pseudo_gt",
+        "skipped": reused,  # read from pseudo_gt.pt, as a finished stage is skipped
         "wall_s": time.perf_counter() - t1,
         "query_positive_fraction": pgt.meta.get("query_positive_fraction"),
         "voxel_positive_fraction": pgt.meta.get("voxel_positive_fraction"),
@@ -494,9 +505,19 @@ def run_training(
     if info.is_main:
         atomic_write_json(rc_path, cfg.to_dict())
     rows: list[dict[str, Any]] = []
+    entry = {"what": what, "call": uuid.uuid4().hex, "rows": rows}
+
+    def record(row: dict[str, Any]) -> None:
+        # The summary is rewritten after every stage, so an interrupted call keeps the
+        # records of the stages it finished; a call that fails before any stage did work
+        # (only "load" rows and skipped stages) leaves the file as it was.
+        rows.append(row)
+        if info.is_main and row["stage"] != "load" and not row.get("skipped"):
+            _append_summary(out / "train_summary.json", entry)
+
     try:
         for category in cfg.categories:
-            rows += _train_category(cfg, what, out, category, info, progress)
+            _train_category(cfg, what, out, category, info, progress, record)
     except PipsposeError:
         # A refused or diverged call leaves the folder's record as it found it, so that
         # the command that made the folder still runs; a new folder keeps this call's
@@ -508,17 +529,18 @@ def run_training(
                 rc_path.unlink(missing_ok=True)
         raise
     if info.is_main:
-        _append_summary(out / "train_summary.json", {"what": what, "rows": rows})
+        _append_summary(out / "train_summary.json", entry)
     if joins:  # leave a process group only if this call joined it
         shutdown(info)
     return rows
 
 
 def _append_summary(path: Path, entry: dict[str, Any]) -> None:
-    """Append ``entry`` to the JSON list at ``path``; an unreadable file is kept beside
-    it (``.unreadable``) and a new list started. The read and the write hold
-    ``<path>.lock``, so concurrent ``run_training`` calls on one folder (different
-    student stages) keep every entry."""
+    """Append ``entry`` to the JSON list at ``path``, or replace the entry of the same
+    ``"call"`` id (one ``run_training`` call updates its own entry as stages finish); an
+    unreadable file is kept beside it (``.unreadable``) and a new list started. The read
+    and the write hold ``<path>.lock``, so concurrent ``run_training`` calls on one
+    folder (different student stages) keep every entry."""
     with file_lock(path.with_name(path.name + ".lock")):
         _append_unlocked(path, entry)
 
@@ -535,7 +557,14 @@ def _append_unlocked(path: Path, entry: dict[str, Any]) -> None:
             path.replace(keep)
             log.warning("%s was unreadable (%s); kept it as %s", path, err, keep)
             old = []
-    atomic_write_json(path, old + [entry])
+    call = entry.get("call")
+    kept = [e for e in old if call is None or not isinstance(e, dict) or e.get("call") != call]
+    if len(kept) < len(old):  # this call's entry: updated where it stands
+        at = next(i for i, e in enumerate(old) if isinstance(e, dict) and e.get("call") == call)
+        kept.insert(at, entry)
+    else:
+        kept.append(entry)
+    atomic_write_json(path, kept)
 
 
 def _main(args: argparse.Namespace) -> int:
@@ -562,8 +591,10 @@ def _main(args: argparse.Namespace) -> int:
             extra = f"  positive fraction {r['query_positive_fraction']:.3f} of queries"
         if "points_per_object" in r:
             extra = f"  {r['points_per_object']:.1f} points/object"
-        if r.get("skipped"):
+        if r.get("skipped") and "steps" in r:
             extra = f"  finished earlier (step {r['steps']}), skipped"
+        elif r.get("skipped"):
+            extra += "  (read from the run folder)"
         print(f"{r['category']:>12} {r['stage']:<22} {r['wall_s']:8.1f} s{extra}")
     print(f"run folder: {args.out}")
     return 0
