@@ -98,7 +98,11 @@ def test_params_verdict_from_numbers(tmp_path, monkeypatch, accs, word) -> None:
 def test_efficiency_points_and_time(tmp_path, monkeypatch) -> None:
     from pipspose.experiments import efficiency
 
-    stats = {"points_per_object": {"pips_c": 40.0, "pips_s": 8.0}, "wall_s": {"teacher": 5.0}}
+    stats = {
+        "points_per_object": {"pips_c": 40.0, "pips_s": 8.0},
+        "wall_s": {"teacher": 5.0},
+        "trained": {"teacher", "sampler"},
+    }
     monkeypatch.setattr(efficiency, "ensure_data", lambda ctx, **kw: tmp_path)
     monkeypatch.setattr(efficiency, "train_stats", lambda run: stats)
     monkeypatch.setattr(efficiency, "run_variants",
@@ -110,6 +114,12 @@ def test_efficiency_points_and_time(tmp_path, monkeypatch) -> None:
     assert float(rows["PIPS-C"]["overhead_s"]) == 5.0 and float(rows["random"]["overhead_s"]) == 0
     assert f"{queries / 8:.3g}x fewer points" in res.verdict
     assert (res.figures[0]).stat().st_size > 0
+    # A run folder without the teacher's training record: not recorded, not 0 s.
+    stats["trained"] = {"student"}
+    res = efficiency.run(_ctx(tmp_path, "efficiency"))
+    rows = {r["method"]: r for r in csv.DictReader(res.csv_path.open())}
+    assert rows["PIPS-S"]["overhead_s"] == "nan" and float(rows["random"]["overhead_s"]) == 0
+    assert "seed(s) [0, 1] do not" in res.md_path.read_text()  # _ctx runs 2 seeds
 
 
 def test_cli_errors_exit_2(tmp_path) -> None:

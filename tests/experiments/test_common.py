@@ -111,13 +111,20 @@ def test_train_stats_reads_summary(tmp_path: Path) -> None:
         {"category": "laptop", "stage": "pseudo_gt", "wall_s": 1.0, "query_positive_fraction": 0.3},
         {"category": "laptop", "stage": "pips_cache_pips_s", "wall_s": 0.1, "points_per_object": 7},
         {"category": "laptop", "stage": "teacher", "wall_s": 0.5},
+        {"category": "laptop", "stage": "sampler", "steps": 3, "skipped": True, "wall_s": 0.0},
+        {"category": "laptop", "stage": "student", "steps": 3, "wall_s": 4.0},
     ]
     (tmp_path / "train_summary.json").write_text(json.dumps([{"what": "all", "rows": rows}]))
     st = train_stats(tmp_path)
     assert st["wall_s"]["teacher"] == 2.5 and st["query_positive_fraction"] == 0.3
     assert st["points_per_object"]["pips_s"] == 7.0
     assert common.stage_wall_s(tmp_path, "teacher") == 2.5
-    assert train_stats(tmp_path / "none") == {"points_per_object": {}, "wall_s": {}}
+    assert st["trained"] == {"student"}  # the sampler only skipped; teacher rows lack steps
+    assert train_stats(tmp_path / "none") == {
+        "points_per_object": {},
+        "wall_s": {},
+        "trained": set(),
+    }
 
 
 def test_write_tables_md_csv_paper_and_std(tmp_path: Path) -> None:

@@ -297,10 +297,12 @@ def stage_wall_s(run_dir: Path, stage: str) -> float:
 def train_stats(run_dir: Path) -> dict[str, Any]:
     """Mechanics recorded in ``RUN/train_summary.json``, averaged over categories:
     ``query_positive_fraction`` and ``voxel_positive_fraction`` (pseudo ground truth),
-    ``points_per_object[<strategy>]`` (the cached PIPS training queries) and
-    ``wall_s[<stage>]`` (summed over calls)."""
+    ``points_per_object[<strategy>]`` (the cached PIPS training queries),
+    ``wall_s[<stage>]`` (summed over calls) and ``trained`` (the stages with a record
+    of training, not only of being skipped: a call stopped before it wrote its summary
+    leaves a stage trained but unrecorded)."""
     path = Path(run_dir) / "train_summary.json"
-    out: dict[str, Any] = {"points_per_object": {}, "wall_s": {}}
+    out: dict[str, Any] = {"points_per_object": {}, "wall_s": {}, "trained": set()}
     if not path.is_file():
         return out
     try:
@@ -312,6 +314,8 @@ def train_stats(run_dir: Path) -> dict[str, Any]:
         for r in rec["rows"]:
             st = r["stage"]
             out["wall_s"][st] = out["wall_s"].get(st, 0.0) + float(r.get("wall_s", 0.0))
+            if "steps" in r and not r.get("skipped"):
+                out["trained"].add(st)
             for k in ("query_positive_fraction", "voxel_positive_fraction"):
                 if r.get(k) is not None:
                     acc.setdefault(k, {}).setdefault(r["category"], []).append(float(r[k]))

@@ -69,10 +69,12 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
     data = ensure_data(ctx)
     res = run_variants(ctx, data, EFFICIENCY_VARIANTS)
     rows = []
+    missing: list[int] = []
     for lab, _ in EFFICIENCY_VARIANTS:
         row = metric_row(res[lab], ["rot_err_median_deg", "acc_5deg", "acc_5deg5cm"], "all",
                          method=lab)  # fmt: skip
         pts, overhead, per_step = [], [], []
+        unrecorded: list[int] = []
         for v in res[lab]:
             cfg = base_config(ctx, data, v.seed)
             st = train_stats(v.run_dir)
@@ -82,11 +84,19 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
                 overhead.append(0.0)
             else:
                 pts.append(st["points_per_object"].get(_STRATEGY[lab], float("nan")))
-                overhead.append(sum(walls.get(k, 0.0) for k in ("teacher", "pseudo_gt", "sampler")))
+                if {"teacher", "sampler"} <= st["trained"]:
+                    overhead.append(
+                        sum(walls.get(k, 0.0) for k in ("teacher", "pseudo_gt", "sampler"))
+                    )
+                else:  # trained by a call that was stopped before it wrote its record
+                    overhead.append(float("nan"))
+                    unrecorded.append(v.seed)
             per_step.append(v.train_wall_s / max(cfg.student.max_steps, 1))
         row.update(points=pts, train_s=[v.train_wall_s for v in res[lab]], s_per_step=per_step,
                    overhead_s=overhead)  # fmt: skip
         rows.append(row)
+        if unrecorded and not missing:
+            missing = unrecorded
     rnd, pipss = rows[0], rows[-1]
     fewer = seed_mean(rnd, "points") / max(seed_mean(pipss, "points"), 1e-9)
     time_ratio = seed_mean(pipss, "train_s") / max(seed_mean(rnd, "train_s"), 1e-9)
@@ -106,6 +116,12 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
         "The paper's statistics figure (fig:statistics, NOCS-REAL275) gives no numbers in "
         "the source, so there is no side-by-side column.",
     ]
+    if missing:
+        notes.append(
+            "The teacher + pseudo-GT + sampler cost is the mean over the seeds whose run "
+            f"folder records the teacher's and sampler's training; seed(s) {missing} do not "
+            "(trained by a call stopped before it wrote train_summary.json)."
+        )
     fig = _plot(ctx, rows)
     return write_tables(
         ctx, rows, _COLS, None, title="Efficiency: query points, training time, accuracy",
