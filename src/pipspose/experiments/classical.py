@@ -8,7 +8,12 @@ point cloud ``M`` in metres, centred at its box centre):
 1. voxel-downsample both at ``voxel = voxel_fraction x diagonal``, normals (radius
    2 voxels), FPFH (radius 5 voxels);
 2. global registration: RANSAC on mutual FPFH matches (3-point hypotheses, edge-length
-   and distance checkers, inlier distance 1.5 voxels), seeded;
+   and distance checkers, inlier distance 1.5 voxels), seeded. This step is ours
+   (:func:`ransac_rigid`, numpy), not Open3D's
+   ``registration_ransac_based_on_feature_matching``: that one is not reproducible
+   even with ``o3d.utility.random.seed`` (isl-org/Open3D#7475; measured here: two
+   calls in one process gave rotation medians of 145 and 162 deg on the same 20
+   objects);
 3. refinement: point-to-point ICP (inlier distance 1 voxel) from the RANSAC pose.
 
 The result is a rigid ``T`` with ``x_cam = T (s x)``, written as the learned estimator's
@@ -44,6 +49,8 @@ __all__ = [
     "register",
     "require_open3d",
     "estimate_classical",
+    "feature_matches",
+    "ransac_rigid",
 ]
 
 log = logging.getLogger(__name__)
@@ -57,6 +64,10 @@ class ClassicalConfig:
     ransac_iters: int = 100_000
     ransac_confidence: float = 0.999
     icp_iters: int = 50
+    icp_starts: int = 1
+    """ICP runs from this many of the best RANSAC poses; the best ICP fitness wins (on
+    the cpu test set 5 and 10 starts did not help: rotation median 175 / 172 deg vs
+    170 with one)."""
     model_points: int = 2048
     """Surface samples of the model before downsampling."""
     scale_factors: tuple[float, ...] = (0.9, 1.0, 1.1)
@@ -105,26 +116,128 @@ def register(
     reg = o3d.pipelines.registration
     if len(observed) < 3 or len(model) < 3:
         raise InputError(f"need >= 3 points, got model {len(model)}, observed {len(observed)}")
-    o3d.utility.random.seed(int(cfg.seed))
     voxel = cfg.voxel_fraction * float(diagonal)
     src, src_f = _cloud(o3d, model, voxel)
     dst, dst_f = _cloud(o3d, observed, voxel)
     dist = 1.5 * voxel
-    ransac = reg.registration_ransac_based_on_feature_matching(
-        src, dst, src_f, dst_f, True, dist, reg.TransformationEstimationPointToPoint(False), 3,
-        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
-         reg.CorrespondenceCheckerBasedOnDistance(dist)],
-        reg.RANSACConvergenceCriteria(cfg.ransac_iters, cfg.ransac_confidence),
-    )  # fmt: skip
-    # ICP from the observation to the model: every observed point should lie on it.
-    icp = reg.registration_icp(
-        dst, src, voxel, np.linalg.inv(ransac.transformation),
-        reg.TransformationEstimationPointToPoint(False),
-        reg.ICPConvergenceCriteria(max_iteration=cfg.icp_iters),
-    )  # fmt: skip
+    i, j = feature_matches(np.asarray(src_f.data).T, np.asarray(dst_f.data).T)
+    starts = ransac_rigid(
+        np.asarray(src.points)[i],
+        np.asarray(dst.points)[j],
+        dist,
+        np.random.default_rng(cfg.seed),
+        cfg.ransac_iters,
+        cfg.ransac_confidence,
+        keep=cfg.icp_starts,
+    )
+    # ICP from the observation to the model (every observed point should lie on it),
+    # from each kept RANSAC pose; the most observed points explained wins.
+    icp = max(
+        (_icp(reg, dst, src, voxel, np.linalg.inv(T0), cfg.icp_iters) for T0 in starts),
+        key=lambda r: (round(float(r.fitness), 2), -float(r.inlier_rmse)),
+    )
     T = np.linalg.inv(np.asarray(icp.transformation))
     rmse = float(icp.inlier_rmse) if icp.fitness > 0 else float("inf")
     return T, float(icp.fitness), rmse
+
+
+def _icp(reg: Any, dst: Any, src: Any, voxel: float, init: np.ndarray, iters: int) -> Any:
+    return reg.registration_icp(
+        dst, src, voxel, init,
+        reg.TransformationEstimationPointToPoint(False),
+        reg.ICPConvergenceCriteria(max_iteration=iters),
+    )  # fmt: skip
+
+
+def feature_matches(
+    src_f: np.ndarray, dst_f: np.ndarray, min_mutual: int = 30
+) -> tuple[np.ndarray, np.ndarray]:
+    """Correspondences ``(i, j)`` between feature rows ``src_f (Ns, F)`` and ``dst_f
+    (Nd, F)``: the mutual nearest neighbours, or every source point's nearest target
+    point when fewer than ``min_mutual`` are mutual (as Open3D's mutual filter does)."""
+    from scipy.spatial import cKDTree
+
+    if len(src_f) == 0 or len(dst_f) == 0:
+        raise InputError(f"no features to match ({len(src_f)} source, {len(dst_f)} target)")
+    fwd = cKDTree(dst_f).query(src_f)[1]  # (Ns,) nearest target of each source point
+    back = cKDTree(src_f).query(dst_f)[1]  # (Nd,)
+    i = np.arange(len(src_f))
+    mutual = back[fwd] == i
+    if int(mutual.sum()) >= min_mutual:
+        return i[mutual], fwd[mutual]
+    return i, fwd
+
+
+def ransac_rigid(
+    src: np.ndarray,
+    dst: np.ndarray,
+    dist: float,
+    rng: np.random.Generator,
+    iters: int = 100_000,
+    confidence: float = 0.999,
+    edge_ratio: float = 0.9,
+    keep: int = 1,
+    chunk: int = 10_000,
+) -> np.ndarray:
+    """Rigid poses ``T (k, 4, 4)``, ``dst ~ T src``, from putative matches ``src, dst
+    (C, 3)``, best first (``k <= keep``).
+
+    Hypotheses are 3 random matches whose pairwise edge lengths agree to ``edge_ratio``
+    and that each land within ``dist`` after the fit (Open3D's edge-length and distance
+    checkers); a hypothesis scores the matches within ``dist`` (ties: the smaller
+    inlier residual sum). The ``keep`` best are refitted on their inliers. Stops after
+    ``iters`` hypotheses, or once ``confidence`` is reached for the best inlier ratio
+    ``w`` (``log(1 - confidence) / log(1 - w^3)`` hypotheses). Deterministic for
+    ``rng``'s state. ``[identity]`` if no hypothesis passes the checks.
+    """
+    import torch
+
+    from pipspose.geometry.similarity import _umeyama_batched
+
+    C = len(src)
+    if C < 3:
+        return np.eye(4)[None]
+    S, D = torch.as_tensor(src, dtype=torch.float64), torch.as_tensor(dst, dtype=torch.float64)
+    pool: list[tuple[tuple[int, float], torch.Tensor, torch.Tensor]] = []
+    needed, done = iters, 0
+    while done < min(iters, needed):
+        n = min(chunk, iters - done)
+        done += n
+        idx = torch.as_tensor(rng.integers(0, C, size=(n, 3)))
+        a, b = S[idx], D[idx]  # (n, 3, 3)
+        ok = (idx[:, 0] != idx[:, 1]) & (idx[:, 1] != idx[:, 2]) & (idx[:, 0] != idx[:, 2])
+        for p, q in ((0, 1), (1, 2), (0, 2)):
+            la, lb = (a[:, p] - a[:, q]).norm(dim=-1), (b[:, p] - b[:, q]).norm(dim=-1)
+            ok &= (la >= edge_ratio * lb) & (lb >= edge_ratio * la)
+        if not bool(ok.any()):
+            continue
+        fit = _umeyama_batched(a[ok], b[ok], torch.ones(int(ok.sum()), 3, dtype=S.dtype), False)
+        tf = fit.transform
+        ok3 = (tf.apply(a[ok]) - b[ok]).norm(dim=-1).lt(dist).all(-1)
+        ok3 &= ~(fit.src_degenerate | fit.cross_degenerate)
+        if not bool(ok3.any()):
+            continue
+        R, t = tf.R[ok3], tf.t[ok3]
+        res = ((S @ R.transpose(1, 2)) + t[:, None] - D).norm(dim=-1)  # (h, C)
+        inl = res < dist
+        count = inl.sum(-1)
+        score = torch.where(inl, res, torch.zeros_like(res)).sum(-1)
+        order = torch.argsort(count.double() * 1e6 - score, descending=True)[:keep]
+        pool += [((int(count[k]), -float(score[k])), R[k], t[k]) for k in order.tolist()]
+        pool = sorted(pool, key=lambda e: e[0], reverse=True)[:keep]
+        w = pool[0][0][0] / C
+        needed = 0 if w >= 1 else int(np.ceil(np.log(1 - confidence) / np.log(1 - w**3)))
+    if not pool:
+        return np.eye(4)[None]
+    out = np.tile(np.eye(4), (len(pool), 1, 1))
+    for n, (_key, R, t) in enumerate(pool):
+        inl = ((S @ R.T) + t - D).norm(dim=-1) < dist
+        m = int(inl.sum())
+        ref = _umeyama_batched(S[inl][None], D[inl][None], torch.ones(1, m, dtype=S.dtype), False)
+        if m >= 3 and not bool(ref.src_degenerate[0] | ref.cross_degenerate[0]):
+            R, t = ref.transform.R[0], ref.transform.t[0]
+        out[n, :3, :3], out[n, :3, 3] = R.numpy(), t.numpy()
+    return out
 
 
 def category_mean_shape(
