@@ -122,6 +122,43 @@ def test_efficiency_points_and_time(tmp_path, monkeypatch) -> None:
     assert "seed(s) [0, 1] do not" in res.md_path.read_text()  # _ctx runs 2 seeds
 
 
+def test_ablation_skip_leaves_the_row_out_and_says_so(tmp_path, monkeypatch) -> None:
+    seen = {}
+
+    def fake(ctx, data, variants, splits=None):
+        seen["labels"] = [lab for lab, _ in variants]
+        return _fake_variants(0.8)(ctx, data, variants, splits)
+
+    monkeypatch.setattr("pipspose.experiments.ablation.ensure_data", lambda ctx, **kw: tmp_path)
+    monkeypatch.setattr("pipspose.experiments.ablation.run_variants", fake)
+    out = tmp_path / "res"
+    argv = ["experiment", "ablation", "--preset", "tiny", "--seeds", "2", "--work",
+            str(tmp_path / "w"), "--out", str(out), "--skip", "with RGB (pixel colour)"]  # fmt: skip
+    assert cli_main(argv) == 0
+    assert "with RGB (pixel colour)" not in seen["labels"] and len(seen["labels"]) == 7
+    md = (out / "ablation.md").read_text()
+    assert "--skip 'with RGB (pixel colour)'" in md  # the reproducing command
+    assert "Rows left out of this call (--skip): with RGB (pixel colour)." in md
+    methods = [r["method"] for r in csv.DictReader((out / "ablation.csv").open())]
+    assert "with RGB (pixel colour)" not in methods and methods[-1] == "full method"
+
+
+@pytest.mark.parametrize(
+    "name, row, msg",
+    [
+        ("ablation", "nosuch", "no such row; rows: "),
+        ("ablation", "full method", "every comparison needs that row"),
+        ("main", "dense random", "--skip is supported by ablation, not 'main'"),
+    ],
+)
+def test_skip_refusals(tmp_path, monkeypatch, capsys, name, row, msg) -> None:
+    monkeypatch.setattr("pipspose.experiments.ablation.ensure_data", lambda ctx, **kw: tmp_path)
+    argv = ["experiment", name, "--work", str(tmp_path / "w"), "--out", str(tmp_path / "o"),
+            "--skip", row]  # fmt: skip
+    assert cli_main(argv) == 2
+    assert msg in capsys.readouterr().err
+
+
 def test_cli_errors_exit_2(tmp_path) -> None:
     assert cli_main(["experiment", "main", "--seeds", "0", "--work", str(tmp_path)]) == 2
     with pytest.raises(SystemExit) as e:

@@ -13,6 +13,9 @@ from pipspose.experiments.registry import EXPERIMENTS, experiment_names
 
 __all__ = ["add_parser"]
 
+#: Experiments whose rows ``--skip`` can leave out.
+_SKIPPABLE = ("ablation",)
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``pipspose experiment``."""
@@ -37,6 +40,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-steps", type=int, default=None, help="cap every training stage")
     p.add_argument("--category", action="append", default=None, help="category (repeatable)")
     p.add_argument("--progress", action="store_true", help="show progress bars")
+    p.add_argument(
+        "--skip", action="append", default=None, metavar="ROW",
+        help=f"leave a row out (repeatable; {', '.join(_SKIPPABLE)} only), e.g. a costly "
+        "row not trained for every seed; the page names it",
+    )  # fmt: skip
     p.set_defaults(func=_main)
 
 
@@ -48,6 +56,8 @@ def _main(args: argparse.Namespace) -> int:
         raise InputError(f"--seeds must be >= 1, got {args.seeds}")
     if args.max_steps is not None and args.max_steps < 1:
         raise InputError(f"--max-steps must be >= 1, got {args.max_steps}")
+    if args.skip and args.name not in _SKIPPABLE:
+        raise InputError(f"--skip is supported by {', '.join(_SKIPPABLE)}, not {args.name!r}")
     fn = get_experiment(args.name)
     ctx = ExperimentContext(
         name=args.name,
@@ -60,6 +70,7 @@ def _main(args: argparse.Namespace) -> int:
         categories=tuple(args.category) if args.category else None,
         progress=args.progress,
         command=_command_line(args),
+        skip=tuple(args.skip or ()),
     )
     res = fn(ctx)
     print(f"{res.name}: {res.verdict}")
@@ -78,6 +89,8 @@ def _command_line(args: argparse.Namespace) -> str:
         parts += ["--device", args.device]
     for c in args.category or []:
         parts += ["--category", c]
+    for r in args.skip or []:
+        parts += ["--skip", r]
     if args.work is not None:
         parts += ["--work", str(args.work)]
     if args.out != Path("docs/results"):

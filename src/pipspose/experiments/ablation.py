@@ -29,6 +29,7 @@ from pipspose.experiments.common import (
     metric_row,
     run_variants,
     seed_mean,
+    skip_rows,
     write_tables,
 )
 
@@ -74,12 +75,15 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
     data = ensure_data(ctx)
     rgb_label, rgb_ov = rgb_variant(ctx.preset)
     variants = (*ABLATION_VARIANTS[:-1], (rgb_label, rgb_ov), ABLATION_VARIANTS[-1])
+    variants = skip_rows(ctx, variants)
     res = run_variants(ctx, data, variants)
     keys = [k for k, _ in _COLS[1:]]
     rows = [metric_row(res[lab], keys, "all", method=lab) for lab, _ in variants]
     full = rows[-1]
     notes = []
-    if rgb_label == WITH_RGB:
+    if ctx.skip:
+        notes.append(f"Rows left out of this call (--skip): {', '.join(ctx.skip)}.")
+    if rgb_label == WITH_RGB and rgb_label in res:
         rows.insert(-1, {**full, "method": W_O_RGB_SAME})
         rgb_row = rows[-3]
         notes.append(
@@ -117,12 +121,13 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
     rot_wins = sum(c.endswith(": reproduces") for c in rot)
     verdict += f"; it has a lower rotation median than {rot_wins} of {len(rot)}"
     notes += rot
-    ho_full = metric_row(res[FULL], ["acc_5deg5cm"], _HOLDOUT)
-    ho_gcn = metric_row(res["w/o SO(3)-equivariance"], ["acc_5deg5cm"], _HOLDOUT)
-    notes.append(
-        f"holdout pose, 5°5cm: full {seed_mean(ho_full, 'acc_5deg5cm'):.3f} vs w/o SO(3) "
-        f"{seed_mean(ho_gcn, 'acc_5deg5cm'):.3f} (the paper: 0.61 vs 0.38)"
-    )
+    if "w/o SO(3)-equivariance" in res:
+        ho_full = metric_row(res[FULL], ["acc_5deg5cm"], _HOLDOUT)
+        ho_gcn = metric_row(res["w/o SO(3)-equivariance"], ["acc_5deg5cm"], _HOLDOUT)
+        notes.append(
+            f"holdout pose, 5°5cm: full {seed_mean(ho_full, 'acc_5deg5cm'):.3f} vs w/o SO(3) "
+            f"{seed_mean(ho_gcn, 'acc_5deg5cm'):.3f} (the paper: 0.61 vs 0.38)"
+        )
     return write_tables(
         ctx, rows, _COLS, pn.ABLATION, title="Ablation (ShapeNet-C ablation table)",
         verdict=verdict,

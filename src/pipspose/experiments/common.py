@@ -112,6 +112,8 @@ class ExperimentContext:
     progress: bool = False
     command: str = ""
     """The exact command line, written into the report."""
+    skip: tuple[str, ...] = ()
+    """Row labels to leave out (``--skip``; only experiments that list their rows)."""
     started: float = field(default_factory=time.perf_counter)
 
     def __post_init__(self) -> None:
@@ -124,6 +126,22 @@ class ExperimentContext:
     def wall_s(self) -> float:
         """Seconds since the context was made."""
         return time.perf_counter() - self.started
+
+
+def skip_rows(
+    ctx: ExperimentContext, variants: Sequence[tuple[str, Any]], keep: str | None = None
+) -> tuple[tuple[str, Any], ...]:
+    """``variants`` without the rows named in ``ctx.skip``; an unknown name, or one that
+    would drop the last row (the full method, which every comparison needs), is an
+    :class:`InputError` listing the rows."""
+    labels = [lab for lab, _ in variants]
+    full = keep if keep is not None else labels[-1]
+    unknown = [s for s in ctx.skip if s not in labels]
+    if unknown:
+        raise InputError(f"--skip {unknown[0]!r}: no such row; rows: {labels}")
+    if full in ctx.skip:
+        raise InputError(f"--skip {full!r}: every comparison needs that row")
+    return tuple(v for v in variants if v[0] not in ctx.skip)
 
 
 def default_work_dir(preset: str) -> Path:
