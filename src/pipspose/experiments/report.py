@@ -86,10 +86,23 @@ def mean_std(values: Sequence[float]) -> tuple[float, float]:
 
 
 def _cell(v: Any, digits: int = 3) -> str:
+    """A table cell; per-seed lists as ``mean ± std``, naming how many seeds have a
+    value when some are NaN.
+
+    >>> _cell([1.0, 3.0]), _cell([float("nan"), 2.0, 4.0]), _cell([float("nan"), 5.0])
+    ('2 ± 1.4', '3 ± 1.4 (2 of 3 seeds)', '5 (1 of 2 seeds)')
+    >>> _cell([float("nan"), float("nan")])
+    'nan'
+    """
     if isinstance(v, list | tuple):
-        m, s = mean_std([float(x) for x in v])
-        if len(v) > 1:
-            return f"{m:.{digits}g} ± {s:.2g}"
+        vals = [float(x) for x in v]
+        m, s = mean_std(vals)
+        k = sum(not math.isnan(x) for x in vals)
+        of = f" ({k} of {len(vals)} seeds)" if 0 < k < len(vals) else ""
+        if k > 1:
+            return f"{m:.{digits}g} ± {s:.2g}{of}"
+        if k == 1 and of:
+            return f"{m:.{digits}g}{of}"
         v = m
     if isinstance(v, float):
         return "nan" if math.isnan(v) else f"{v:.{digits}g}"
