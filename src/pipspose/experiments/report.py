@@ -91,13 +91,15 @@ def _cell(v: Any, digits: int = 3) -> str:
 
     >>> _cell([1.0, 3.0]), _cell([float("nan"), 2.0, 4.0]), _cell([float("nan"), 5.0])
     ('2 ± 1.4', '3 ± 1.4 (2 of 3 seeds)', '5 (1 of 2 seeds)')
-    >>> _cell([float("nan"), float("nan")])
-    'nan'
+    >>> _cell([float("nan"), float("nan")]), _cell([0.05, 0.05, 0.05])
+    ('nan', '0.05 ± 0')
     """
     if isinstance(v, list | tuple):
         vals = [float(x) for x in v]
         m, s = mean_std(vals)
         k = sum(not math.isnan(x) for x in vals)
+        if s < 1e-9 * max(1.0, abs(m)):  # equal values: 0, not float noise (8.5e-18)
+            s = 0.0
         of = f" ({k} of {len(vals)} seeds)" if 0 < k < len(vals) else ""
         if k > 1:
             return f"{m:.{digits}g} ± {s:.2g}{of}"
