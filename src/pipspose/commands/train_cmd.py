@@ -21,6 +21,7 @@ import argparse
 import dataclasses
 import json
 import logging
+import os
 import time
 import uuid
 from collections.abc import Callable
@@ -583,6 +584,8 @@ def _main(args: argparse.Namespace) -> int:
     if args.rgb is not None:
         cfg = cfg.with_rgb(args.rgb)
     rows = run_training(cfg, args.what, args.out, args.device, progress=not args.no_progress)
+    if os.environ.get("RANK", "0") != "0":  # under torchrun rank 0 alone reports
+        return 0
     for r in rows:
         extra = ""
         if "last_losses" in r and "loss" in r["last_losses"]:

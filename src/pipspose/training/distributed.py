@@ -85,7 +85,7 @@ def wrap_model(model: torch.nn.Module, info: DistInfo) -> torch.nn.Module:
 
     if info.device.type == "cuda":
         model = sync_batch_norm(model, info)
-    else:
+    elif info.is_main:
         _warn_per_rank_batch_norm(model)
     ids = [info.device.index] if info.device.type == "cuda" else None
     return DistributedDataParallel(model, device_ids=ids)
