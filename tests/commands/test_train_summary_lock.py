@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from pipspose.commands.train_cmd import _append_summary
+from pipspose.commands.train_summary import append_summary
 from pipspose.utils.atomic import file_lock
 
 pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="flock is POSIX")
@@ -20,7 +20,7 @@ pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="flock is POSIX"
 
 def _writer(path: str, who: int, n: int) -> None:
     for i in range(n):
-        _append_summary(Path(path), {"what": "student", "rows": [{"who": who, "i": i}]})
+        append_summary(Path(path), {"what": "student", "rows": [{"who": who, "i": i}]})
 
 
 def test_concurrent_appends_keep_every_entry(tmp_path: Path) -> None:

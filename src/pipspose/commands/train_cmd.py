@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import logging
 import os
 import time
@@ -31,6 +30,7 @@ from typing import Any
 import torch
 
 from pipspose.commands.run_folder import check_run_config
+from pipspose.commands.train_summary import append_summary
 from pipspose.configs.run_presets import RUN_PRESETS, RunConfig, run_preset
 from pipspose.errors import DataFormatError, InputError, PipsposeError
 from pipspose.nn.colour import RGB_INPUTS
@@ -43,7 +43,7 @@ from pipspose.training.stages import (
     StudentStage,
     TeacherStage,
 )
-from pipspose.utils.atomic import atomic_write_bytes, atomic_write_json, file_lock
+from pipspose.utils.atomic import atomic_write_bytes, atomic_write_json
 
 __all__ = [
     "add_parser",
@@ -514,7 +514,7 @@ def run_training(
         # (only "load" rows and skipped stages) leaves the file as it was.
         rows.append(row)
         if info.is_main and row["stage"] != "load" and not row.get("skipped"):
-            _append_summary(out / "train_summary.json", entry)
+            append_summary(out / "train_summary.json", entry)
 
     try:
         for category in cfg.categories:
@@ -530,42 +530,10 @@ def run_training(
                 rc_path.unlink(missing_ok=True)
         raise
     if info.is_main:
-        _append_summary(out / "train_summary.json", entry)
+        append_summary(out / "train_summary.json", entry)
     if joins:  # leave a process group only if this call joined it
         shutdown(info)
     return rows
-
-
-def _append_summary(path: Path, entry: dict[str, Any]) -> None:
-    """Append ``entry`` to the JSON list at ``path``, or replace the entry of the same
-    ``"call"`` id (one ``run_training`` call updates its own entry as stages finish); an
-    unreadable file is kept beside it (``.unreadable``) and a new list started. The read
-    and the write hold ``<path>.lock``, so concurrent ``run_training`` calls on one
-    folder (different student stages) keep every entry."""
-    with file_lock(path.with_name(path.name + ".lock")):
-        _append_unlocked(path, entry)
-
-
-def _append_unlocked(path: Path, entry: dict[str, Any]) -> None:
-    old: list[Any] = []
-    if path.is_file():
-        try:
-            old = json.loads(path.read_text())
-            if not isinstance(old, list):
-                raise ValueError("not a JSON list")
-        except (OSError, ValueError) as err:
-            keep = path.with_name(path.name + ".unreadable")
-            path.replace(keep)
-            log.warning("%s was unreadable (%s); kept it as %s", path, err, keep)
-            old = []
-    call = entry.get("call")
-    kept = [e for e in old if call is None or not isinstance(e, dict) or e.get("call") != call]
-    if len(kept) < len(old):  # this call's entry: updated where it stands
-        at = next(i for i, e in enumerate(old) if isinstance(e, dict) and e.get("call") == call)
-        kept.insert(at, entry)
-    else:
-        kept.append(entry)
-    atomic_write_json(path, kept)
 
 
 def _main(args: argparse.Namespace) -> int:
