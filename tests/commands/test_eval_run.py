@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from pipspose.cli import main
 from pipspose.commands.eval_run import (
@@ -22,57 +21,22 @@ from pipspose.commands.eval_run import (
     summarize_results,
     synth_samples,
 )
-from pipspose.configs import field_preset
 from pipspose.data.bop_io import ModelInfo
-from pipspose.data.synthetic import generate as gen
 from pipspose.evaluation.nocs_map import compute_nocs_map
 from pipspose.evaluation.nocs_results import image_result_from_dict, read_results
-from pipspose.models.field import ImplicitField
-from pipspose.models.sampler import PipsNet, sampler_preset
-from pipspose.training.checkpoint import save_checkpoint
-
-MINI = gen.SynthPreset(
-    "mini_eval",
-    ("mug",),
-    gen._frames(2, 2),
-    width=64,
-    height=48,
-    instances=1,
-    test_instances=1,
-    chamfer_points=200,
-)
-N_POINTS = 200
+from tests.commands.mini_run import N_POINTS, make_mini_data, make_random_run
 
 
 @pytest.fixture(scope="module")
 def mini_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    d = tmp_path_factory.mktemp("mini_eval_data")
-    gen.generate_dataset(d, MINI, "nocs", seed=3, workers=1, progress=False, figure=False)
-    return d
+    return make_mini_data(tmp_path_factory.mktemp("mini_eval_data"))
 
 
 @pytest.fixture(scope="module")
 def random_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A run folder with random-weight student and sampler checkpoints, written in the
     trainer's checkpoint format (what `pipspose train` leaves)."""
-    run = tmp_path_factory.mktemp("random_run")
-    torch.manual_seed(0)
-    fcfg = field_preset("tiny")
-    scfg = sampler_preset("tiny").replace(grid_diagonal=1.0)
-    data = {"category": "mug", "num_objects": 2, "num_points": N_POINTS, "diagonal": 1.0}
-    save_checkpoint(
-        run / "mug" / "student" / "checkpoint.pt",
-        model=ImplicitField(fcfg).state_dict(),
-        step=2,
-        config={"stage": {"kind": "field", "field": fcfg.to_dict(), "data": data}},
-    )
-    save_checkpoint(
-        run / "mug" / "sampler" / "checkpoint.pt",
-        model=PipsNet(scfg).state_dict(),
-        step=2,
-        config={"stage": {"sampler": scfg.to_dict()}},
-    )
-    return run
+    return make_random_run(tmp_path_factory.mktemp("random_run"))
 
 
 def test_eval_synth_writes_every_key(mini_data: Path, random_run: Path, tmp_path: Path) -> None:

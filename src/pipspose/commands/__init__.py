@@ -4,6 +4,7 @@ decorator registry)."""
 from __future__ import annotations
 
 from pipspose.commands import (
+    calibrate_cmd,
     data_cmd,
     demo_cmd,
     eval_cmd,
@@ -19,6 +20,7 @@ COMMAND_GROUPS = [
     data_cmd.add_parser,
     train_cmd.add_parser,
     eval_cmd.add_parser,
+    calibrate_cmd.add_parser,
     predict_cmd.add_parser,
     report_cmd.add_parser,
     inspect_cmd.add_parser,

@@ -12,7 +12,10 @@ counts as a miss in every metric.
 :mod:`pipspose.evaluation.summary` over all subsets, the mean ``num_pips_c`` /
 ``num_pips_s`` per object, fallbacks, failures, the pose-covariance coverage
 (asymmetric objects only: a symmetric object's rotation about its axis is not
-determined, so its error there is meaningless), per-object latency (median and p90,
+determined, so its error there is meaningless) with its 2-fold cross-fitted
+calibration (:func:`pipspose.pose.calibration.crossfit_coverage`; factors relative to
+the reported covariance, which carries the run's ``calibration.json`` factor, listed
+under ``cov_scale``), per-object latency (median and p90,
 sampler / field / fit), and the same per subset and per category.
 """
 
@@ -35,6 +38,7 @@ from pipspose.data.types import Sample
 from pipspose.errors import DataFormatError, DegenerateInputError, InputError
 from pipspose.evaluation.pose_errors import rotation_errors_deg, translation_errors_cm
 from pipspose.evaluation.summary import summarize_errors
+from pipspose.pose.calibration import crossfit_coverage
 from pipspose.pose.estimator import PoseEstimator
 from pipspose.pose.uncertainty import coverage, mahalanobis_sq, pose_error_vector
 
@@ -204,29 +208,24 @@ def summarize_results(results: Sequence[ObjectResult]) -> dict[str, Any]:
         for k in ("pips_s", "pips_c", "observed", "dense", "none")
     }
     out["failed"] = sum(r.failed is not None for r in results)
-    asym = [r for r, sy in zip(results, sym) if not sy and r.failed is None]
-    if asym:
-        R = torch.as_tensor(np.stack([r.M_pred[:3, :3] for r in asym]))
-        s = torch.as_tensor(np.cbrt(np.linalg.det(R.numpy())))
-        err = pose_error_vector(
-            R / s[:, None, None],
-            torch.as_tensor(np.stack([r.M_pred[:3, 3] for r in asym])),
-            torch.as_tensor(np.stack([r.sample.R for r in asym])),
-            torch.as_tensor(np.stack([r.sample.t for r in asym])),
-        )
-        try:
-            d2 = mahalanobis_sq(err, torch.as_tensor(np.stack([r.cov6 for r in asym])))
-            c = coverage(d2)
-            out["covariance_coverage"] = {
-                "count": c.count,
-                "coverage_1sigma": c.coverage_1sigma,
-                "coverage_2sigma": c.coverage_2sigma,
-                "nominal_1sigma": c.nominal_1sigma,
-                "nominal_2sigma": c.nominal_2sigma,
-                "median_d2": c.median_d2,
-            }
-        except InputError as err_:
-            out["covariance_coverage"] = {"error": str(err_)}
+    try:
+        d2 = asymmetric_d2(results)
+    except InputError as err_:
+        out["covariance_coverage"] = {"error": str(err_)}
+        d2 = np.zeros(0)
+    if d2.size:
+        c = coverage(d2)
+        out["covariance_coverage"] = {
+            "count": c.count,
+            "coverage_1sigma": c.coverage_1sigma,
+            "coverage_2sigma": c.coverage_2sigma,
+            "nominal_1sigma": c.nominal_1sigma,
+            "nominal_2sigma": c.nominal_2sigma,
+            "median_d2": c.median_d2,
+        }
+    if d2.size >= 4:
+        # What one factor fitted on held-out objects would give (pose.calibration).
+        out["covariance_crossfit"] = crossfit_coverage(d2, 2)
     ok = [r for r in results if r.failed is None]
     if ok:
         out["latency_per_object"] = {
@@ -234,6 +233,30 @@ def summarize_results(results: Sequence[ObjectResult]) -> dict[str, Any]:
             for i, name in enumerate(("sampler", "field", "fit"))
         } | {"total": _quantiles([sum(r.times) for r in ok])}
     return out
+
+
+def asymmetric_d2(results: Sequence[ObjectResult]) -> np.ndarray:
+    """``(n,)`` squared Mahalanobis distances of the true pose error under each reported
+    covariance, for the estimated objects without a symmetry axis (about which the
+    rotation error is undefined); ``(0,)`` when there are none.
+
+    Raises:
+        InputError: a covariance is not positive definite.
+    """
+    sym = [r.sample.symmetry.axis is not None for r in results]
+    asym = [r for r, sy in zip(results, sym) if not sy and r.failed is None]
+    if not asym:
+        return np.zeros(0)
+    R = torch.as_tensor(np.stack([r.M_pred[:3, :3] for r in asym]))
+    s = torch.as_tensor(np.cbrt(np.linalg.det(R.numpy())))
+    err = pose_error_vector(
+        R / s[:, None, None],
+        torch.as_tensor(np.stack([r.M_pred[:3, 3] for r in asym])),
+        torch.as_tensor(np.stack([r.sample.R for r in asym])),
+        torch.as_tensor(np.stack([r.sample.t for r in asym])),
+    )
+    d2 = mahalanobis_sq(err, torch.as_tensor(np.stack([r.cov6 for r in asym])))
+    return d2.numpy().astype(np.float64)
 
 
 def _record(r: ObjectResult) -> dict[str, Any]:
@@ -346,7 +369,15 @@ def evaluate_synth(
     payload.update(
         run=str(run), data=str(data), student=student, splits=split_list,
         skipped_categories=skipped, objects=[_record(r) for r in results],
+        cov_scale={c: e.config.cov_scale for c, e in ests.items()},
     )  # fmt: skip
+    for c, e in ests.items():
+        cal = e.calibration or {}
+        same = sorted(set(cal.get("splits", [])) & set(split_list))
+        if same and Path(cal.get("data", "")).resolve() == data.resolve():
+            msg = f"{c}: the covariance was calibrated on {same}, which is evaluated here"
+            log.warning(msg)
+            payload.setdefault("calibration_warnings", []).append(msg)
     return payload
 
 

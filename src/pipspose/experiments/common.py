@@ -48,6 +48,7 @@ from pipspose.experiments.report import (
     write_tables,
 )
 from pipspose.models.sampler import SamplerConfig
+from pipspose.pose.calibration import CALIBRATION_FILE
 from pipspose.utils.atomic import atomic_write_json
 
 __all__ = [
@@ -416,7 +417,7 @@ def evaluate(
     """``{"all": summary, "per_split": {split: summary}}`` (``eval_run.summarize_results``
     keys: rot_err_mean_deg, acc_5deg5cm, num_pips_s, ...) of :func:`estimate`. Cached
     in ``RUN/eval/exp_<student>[_<hash of overrides>].json``, keyed by the data, the
-    splits, the overrides and the student checkpoints' mtimes."""
+    splits, the overrides and the student checkpoints' (and calibration files') mtimes."""
     from pipspose.commands.eval_run import summarize_results
 
     run, data = Path(run), Path(data)
@@ -427,6 +428,9 @@ def evaluate(
         "mtimes": [(run / c / student_name / "checkpoint.pt").stat().st_mtime_ns for c in cats],
         "overrides": {k: overrides[k] for k in sorted(overrides or {})},
     }
+    cal = [run / c / student_name / CALIBRATION_FILE for c in cats]
+    if any(p.is_file() for p in cal):  # only then, so older caches stay valid
+        key["calibration_mtimes"] = [p.stat().st_mtime_ns if p.is_file() else None for p in cal]
     tag = ""
     if overrides:
         import hashlib

@@ -53,6 +53,8 @@ class Prediction:
             ``fit`` and ``total``.
         K: ``(3, 3)`` intrinsics. image_size: ``(W, H)``. name: the frame's name.
         category: the category label, when known.
+        cov_scale: the factor ``cov6`` was multiplied by (1: the fit's raw covariance).
+        cov_calibrated: ``cov_scale`` came from the run's ``calibration.json``.
         rgb: the frame's ``(H, W, 3)`` uint8 image (kept for :meth:`overlay`, not saved).
     """
 
@@ -75,6 +77,8 @@ class Prediction:
     name: str = "frame"
     category: str | None = None
     depth_units: str = ""
+    cov_scale: float = 1.0
+    cov_calibrated: bool = False
     rgb: np.ndarray | None = field(default=None, repr=False)
 
     @property
@@ -107,6 +111,8 @@ class Prediction:
             "size_m": self.size.tolist(),
             "cov6": np.asarray(self.cov6).tolist(),
             "cov6_order": "rot_x rot_y rot_z (rad, left increment), t_x t_y t_z (m)",
+            "cov_scale": float(self.cov_scale),
+            "cov_calibrated": bool(self.cov_calibrated),
             "rot_std_deg": np.asarray(self.rot_std_deg).tolist(),
             "trans_std_m": np.asarray(self.trans_std_m).tolist(),
             "num_points": int(self.num_points),
@@ -277,5 +283,7 @@ def predict_frame(
         name=frame.name,
         category=category if category is not None else getattr(estimator, "category", None),
         depth_units=frame.depth_units,
+        cov_scale=float(getattr(getattr(estimator, "config", None), "cov_scale", 1.0)),
+        cov_calibrated=getattr(estimator, "calibration", None) is not None,
         rgb=frame.rgb,
     )

@@ -26,6 +26,7 @@ from a run folder.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +40,7 @@ from pipspose.data.pointsample import subsample_indices
 from pipspose.errors import DataFormatError, DegenerateInputError, InputError
 from pipspose.geometry.camera import backproject
 from pipspose.nn.colour import ColourPointFeatures, rgb_input_dim, sample_colour_features
+from pipspose.pose.calibration import read_calibration
 from pipspose.pose.predict import box_extents, fit_similarities
 from pipspose.pose.queries import (
     MIN_QUERIES,
@@ -111,6 +113,10 @@ class EstimatorConfig:
     rgb: str = "none"
     """The field's RGB input (``"none"`` | ``"colour"``, ``RunConfig.rgb``);
     :meth:`PoseEstimator.from_run` sets it from the student checkpoint."""
+    cov_scale: float = 1.0
+    """Factor ``k`` applied to the fit's covariance (reported ``k * cov``): the
+    calibration of :mod:`pipspose.pose.calibration`. :meth:`PoseEstimator.from_run`
+    sets it from the student's ``calibration.json`` when there is one."""
 
     def __post_init__(self) -> None:
         if self.queries not in (*PIPS_QUERIES, "dense", "observed"):
@@ -123,6 +129,8 @@ class EstimatorConfig:
                 f"{self.query_noise}, {self.query_dropout}"
             )
         rgb_input_dim(self.rgb)  # raises on an unknown mode
+        if not (math.isfinite(self.cov_scale) and self.cov_scale > 0):
+            raise InputError(f"cov_scale must be a finite number > 0, got {self.cov_scale}")
         if self.num_dense_queries < 3:
             raise InputError(f"num_dense_queries must be >= 3, got {self.num_dense_queries}")
         if not self.object_scale > 0:
@@ -281,6 +289,7 @@ class PoseEstimator(nn.Module):
         self.field = field
         self.sampler = sampler
         self.config = config
+        self.calibration: dict[str, Any] | None = None
 
     @classmethod
     def from_run(
@@ -301,6 +310,9 @@ class PoseEstimator(nn.Module):
         category needs no ``category``. ``object_scale`` and ``n_points`` come from the
         student checkpoint's data record (the training set's mean diagonal and ``N``);
         ``overrides`` replace any :class:`EstimatorConfig` field (e.g. ``ransac_iters``).
+        ``RUN/<name>/<student>/calibration.json`` (``pipspose calibrate``) sets
+        ``cov_scale`` unless ``overrides`` has one; a file fitted for another checkpoint
+        raises :class:`DataFormatError`.
         """
         if category is None and obj_id is None:
             found = sorted(p.name for p in Path(run).glob("*") if (p / student).is_dir())
@@ -352,8 +364,17 @@ class PoseEstimator(nn.Module):
             base["object_scale"] = float(data["diagonal"])
         if obj_id is not None:
             base["mode"] = "instance"
+        # An explicit cov_scale (pipspose calibrate passes 1) bypasses the file.
+        calibration = None if "cov_scale" in overrides else read_calibration(folder / student)
+        if calibration is not None:
+            base["cov_scale"] = float(calibration["cov_scale"])
+            log.info(
+                "%s/%s: covariance scaled by %.3g (calibration.json, fitted on %s)",
+                name, student, base["cov_scale"], ", ".join(calibration.get("splits", [])),
+            )  # fmt: skip
         est = cls(field, sampler, EstimatorConfig(**{**base, **overrides})).eval()
         est.category = name  # the run folder's label (category or obj_<id>)
+        est.calibration = calibration  # the calibration.json record, None without one
         return est
 
     def _device(self) -> torch.device:
@@ -433,13 +454,14 @@ class PoseEstimator(nn.Module):
         else:
             extents = box_extents(points.to(torch.float64), fit.transform, cfg.extent_quantile)
         t3 = time.perf_counter()
-        summ = summarize_covariance(fit.cov7)
+        cov7 = fit.cov7 * cfg.cov_scale if cfg.cov_scale != 1.0 else fit.cov7
+        summ = summarize_covariance(cov7)
         return PoseEstimate(
             R=fit.transform.R,
             t=fit.transform.t,
             s=fit.transform.s,
             extents=extents.to(fit.transform.R.device),
-            cov7=fit.cov7,
+            cov7=cov7,
             cov6=summ.cov6,
             rot_std_deg=summ.rot_std_deg,
             trans_std_m=summ.trans_std_m,

@@ -56,6 +56,8 @@ TABLE_METRICS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("failed estimates", ("failed",)),
     ("covariance coverage 1 sigma", ("covariance_coverage", "coverage_1sigma")),
     ("covariance coverage 2 sigma", ("covariance_coverage", "coverage_2sigma")),
+    ("coverage 1 sigma, 2-fold calibrated", ("covariance_crossfit", "coverage_1sigma")),
+    ("coverage 2 sigma, 2-fold calibrated", ("covariance_crossfit", "coverage_2sigma")),
     ("latency total median (ms)", ("latency_per_object", "total", "median_ms")),
 )
 
