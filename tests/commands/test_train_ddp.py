@@ -30,6 +30,11 @@ _WORKER = textwrap.dedent(
         # On the CPU each rank's batch norms see only its share of the batch (no CPU
         # SyncBatchNorm), the one thing that keeps 2 ranks from equalling 1 process.
         torch.nn.BatchNorm1d = lambda c: torch.nn.Identity()
+    if os.environ.get("PIPSPOSE_TEST_FAIL_PGT") == os.environ.get("RANK", "0"):
+        import pipspose.training.pseudo_gt as pg
+        def fail(*a, **k):
+            raise RuntimeError("boom")
+        pg.compute_pseudo_gt = fail
     from pipspose.commands.train_cmd import run_training
     from tests.training.conftest import small_run_config
     data, out, what, steps = sys.argv[1:5]
@@ -52,9 +57,16 @@ def _free_port() -> int:
 
 
 def _launch(
-    data: Path, out: Path, what: str, world: int, steps: int = 2, no_bn: bool = False
-) -> None:
-    """Run the worker as ``world`` processes with torchrun's environment variables."""
+    data: Path,
+    out: Path,
+    what: str,
+    world: int,
+    steps: int = 2,
+    no_bn: bool = False,
+    fail_pgt_rank: int | None = None,
+) -> list[str]:
+    """Run the worker as ``world`` processes with torchrun's environment variables;
+    returns each rank's stderr (every rank must succeed unless ``fail_pgt_rank``)."""
     port = _free_port()
     procs = []
     for rank in range(world):
@@ -63,6 +75,8 @@ def _launch(
         env["OMP_NUM_THREADS"] = "1"
         if no_bn:
             env["PIPSPOSE_TEST_NO_BN"] = "1"
+        if fail_pgt_rank is not None:
+            env["PIPSPOSE_TEST_FAIL_PGT"] = str(fail_pgt_rank)
         if world > 1:
             env.update(
                 RANK=str(rank),
@@ -80,9 +94,12 @@ def _launch(
                 text=True,
             )
         )
+    errs = []
     for rank, p in enumerate(procs):
         _, err = p.communicate(timeout=300)
-        assert p.returncode == 0, f"rank {rank}: {err}"
+        assert fail_pgt_rank is not None or p.returncode == 0, f"rank {rank}: {err}"
+        errs.append(err)
+    return errs
 
 
 def test_two_processes_train_the_one_process_teacher_without_batch_norm(
@@ -113,3 +130,15 @@ def test_two_processes_run_the_whole_pipeline(mini_data: Path, tmp_path: Path) -
     rows = json.loads((tmp_path / "train_summary.json").read_text())
     assert len(rows) == 1
     assert {r["stage"] for r in rows[0]["rows"]} >= {"teacher", "pseudo_gt", "sampler", "student"}
+
+
+def test_a_rank_0_failure_in_the_pseudo_gt_stops_the_waiting_rank_at_once(
+    mini_data: Path, tmp_path: Path
+) -> None:
+    _launch(mini_data, tmp_path, "teacher", world=1)
+    errs = _launch(mini_data, tmp_path, "sampler", world=2, fail_pgt_rank=0)
+    assert "RuntimeError: boom" in errs[0]
+    # Rank 1 was waiting for the pseudo GT: it names rank 0's failure (at a plain
+    # barrier it died with gloo's bare "connection closed" traceback).
+    assert "rank 0 failed making the pseudo GT: RuntimeError: boom" in errs[1]
+    assert not (tmp_path / "mug" / "pseudo_gt.pt").exists()

@@ -35,7 +35,13 @@ from pipspose.configs.run_presets import RUN_PRESETS, RunConfig, run_preset
 from pipspose.errors import DataFormatError, InputError, PipsposeError
 from pipspose.nn.colour import RGB_INPUTS
 from pipspose.training.data import TrainingSet, load_training_set
-from pipspose.training.distributed import DistInfo, barrier, init_distributed, shutdown
+from pipspose.training.distributed import (
+    DistInfo,
+    barrier,
+    init_distributed,
+    share_outcome,
+    shutdown,
+)
 from pipspose.training.stages import (
     PIPS_STRATEGIES,
     STRATEGIES,
@@ -452,22 +458,29 @@ def _pseudo_gt(
     if teacher_ckpt.is_file():
         expected["teacher_step"] = _need_teacher(cat_dir, cfg, out)
     if not pgt_path.is_file() and not info.is_main:
-        barrier(info)  # rank 0 makes it (below), then joins this barrier
+        # rank 0 makes it (below), then shares whether that worked
+        failed = share_outcome(info)
+        if failed is not None:
+            raise DataFormatError(pgt_path, f"rank 0 failed making the pseudo GT: {failed}")
     reused = pgt_path.is_file()
     if reused:
         pgt = load_pseudo_gt(pgt_path, expected=expected)
     else:
-        teacher = load_field(teacher_ckpt, map_location=info.device)
-        pgt = compute_pseudo_gt(
-            teacher,
-            data,
-            cfg.sampler,
-            torch.Generator().manual_seed(cfg.seed + 1),
-            teacher_step=expected["teacher_step"],
-            progress=progress,
-        )
-        save_pseudo_gt(pgt_path, pgt)
-        barrier(info)
+        try:
+            teacher = load_field(teacher_ckpt, map_location=info.device)
+            pgt = compute_pseudo_gt(
+                teacher,
+                data,
+                cfg.sampler,
+                torch.Generator().manual_seed(cfg.seed + 1),
+                teacher_step=expected["teacher_step"],
+                progress=progress,
+            )
+            save_pseudo_gt(pgt_path, pgt)
+        except BaseException as err:
+            share_outcome(info, f"{type(err).__name__}: {err}")
+            raise
+        share_outcome(info)
     row = {
         "category": cat_dir.name,
         "stage": "pseudo_gt",

@@ -120,6 +120,19 @@ def barrier(info: DistInfo) -> None:
         dist.barrier()
 
 
+def share_outcome(info: DistInfo, error: str | None = None) -> str | None:
+    """Rank 0's outcome of a step the other ranks wait for: rank 0 passes ``None`` (done)
+    or its error message, every rank returns that value. A collective like
+    :func:`barrier`, so the waiting ranks learn why rank 0 stopped. At a plain barrier
+    they died with gloo's bare "connection closed by peer" traceback once rank 0's process
+    exited (measured), or waited for the 30-minute timeout while it lived on."""
+    if info.world_size == 1:
+        return error
+    box = [error if info.is_main else None]
+    dist.broadcast_object_list(box, src=0)
+    return box[0]
+
+
 def shutdown(info: DistInfo) -> None:
     """Leave the process group, after every process has reached this point.
 
