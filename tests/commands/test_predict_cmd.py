@@ -100,6 +100,8 @@ def test_predict_writes_json_overlay_summary_and_bop_row(
     cov = np.asarray(rec["cov6"])
     assert cov.shape == (6, 6) and np.allclose(cov, cov.T)
     assert len(rec["rot_std_deg"]) == 3 and len(rec["trans_std_m"]) == 3
+    assert rec["cov_scale"] == 1.0 and rec["cov_calibrated"] is False  # no calibrate run
+    assert "cm (raw), PIPS-S" in lines[0]
     mask = np.asarray(Image.open(files["mask"])) > 0
     assert rec["num_points"] == int(mask.sum()) == 25 * 19  # every mask pixel has depth
     assert {"num_pips_c", "num_pips_s", "query_source"} <= set(rec)
