@@ -148,11 +148,14 @@ def test_ablation_skip_leaves_the_row_out_and_says_so(tmp_path, monkeypatch) -> 
     [
         ("ablation", "nosuch", "no such row; rows: "),
         ("ablation", "full method", "every comparison needs that row"),
-        ("main", "dense random", "--skip is supported by ablation, not 'main'"),
+        ("main", "dense random", "--skip is supported by ablation, perturbation, not 'main'"),
+        ("perturbation", "test", "every comparison needs that row"),
+        ("perturbation", "nosuch", "no such row; rows: ['train', 'test']"),
     ],
 )
 def test_skip_refusals(tmp_path, monkeypatch, capsys, name, row, msg) -> None:
     monkeypatch.setattr("pipspose.experiments.ablation.ensure_data", lambda ctx, **kw: tmp_path)
+    monkeypatch.setattr("pipspose.experiments.perturbation.ensure_data", lambda ctx: tmp_path)
     argv = ["experiment", name, "--work", str(tmp_path / "w"), "--out", str(tmp_path / "o"),
             "--skip", row]  # fmt: skip
     assert cli_main(argv) == 2

@@ -62,6 +62,33 @@ def test_run_converts_centimetres_and_reuses_the_default_student(tmp_path, monke
     assert "note:" not in res.verdict  # 9 PIPS-S points per object: no fallback
 
 
+def test_skip_train_evaluates_the_test_time_rows_only(tmp_path, monkeypatch):
+    ctx = ExperimentContext(
+        "perturbation", "tiny", [0, 1], tmp_path / "out", tmp_path / "work", skip=("train",)
+    )
+    trained: list[tuple[int, str]] = []
+    summ = {"acc_5deg5cm": 0.5, "acc_5deg": 0.6, "rot_err_median_deg": 4.0,
+            "trans_err_median_cm": 1.0, "num_pips_s": 9}  # fmt: skip
+
+    def fake_train(c, d, seed, label, **ov):
+        trained.append((seed, label))
+        return tmp_path, "student", 1.0
+
+    monkeypatch.setattr(pt, "ensure_data", lambda c: tmp_path)
+    monkeypatch.setattr(pt, "train_variant", fake_train)
+    monkeypatch.setattr(pt, "evaluate", lambda *a: pytest.fail("no training-time row"))
+    monkeypatch.setattr(pt, "evaluate_perturbed", lambda *a, **k: summ)
+    monkeypatch.setattr(pt, "_category_diagonal", lambda run: 1.0)
+    monkeypatch.setattr(pt, "base_config", lambda c, d, s: type("C", (), {"noise": 0.01})())
+    res = pt.run(ctx)
+    assert trained == [(0, "full"), (1, "full")]  # the full student of each seed only
+    rows = list(csv.DictReader(res.csv_path.open()))
+    assert len(rows) == 8 and {r["when"] for r in rows} == {"test"}
+    assert "at test: 1 cm noise costs +0.000" in res.verdict and "at train" not in res.verdict
+    assert "(--skip train)" in res.md_path.read_text()
+    assert res.figures[0].is_file()
+
+
 def test_verdict_is_inconclusive_without_accuracy(tmp_path, monkeypatch):
     ctx = ExperimentContext("perturbation", "tiny", [0], tmp_path / "out", tmp_path / "work")
     zero = {"acc_5deg5cm": 0.0, "acc_5deg": 0.0, "rot_err_median_deg": 90.0,

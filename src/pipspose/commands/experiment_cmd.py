@@ -14,7 +14,7 @@ from pipspose.experiments.registry import EXPERIMENTS, experiment_names
 __all__ = ["add_parser"]
 
 #: Experiments whose rows ``--skip`` can leave out.
-_SKIPPABLE = ("ablation",)
+_SKIPPABLE = ("ablation", "perturbation")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -43,7 +43,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--skip", action="append", default=None, metavar="ROW",
         help=f"leave a row out (repeatable; {', '.join(_SKIPPABLE)} only), e.g. a costly "
-        "row not trained for every seed; the page names it",
+        "row not trained for every seed (perturbation: 'train', the retrained students); "
+        "the page names it",
     )  # fmt: skip
     p.set_defaults(func=_main)
 

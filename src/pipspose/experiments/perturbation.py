@@ -5,7 +5,7 @@ and random dropout of 0, 10, 30, 50 % of the points, at test time and at trainin
 * **test time**: the seed's full-method student, evaluated with
   ``PoseEstimator.from_run(..., query_noise=sigma / object_scale, query_dropout=p)``
   (``object_scale`` is the category mean diagonal in metres, so ``sigma`` is metric);
-* **training time**: a student retrained with ``RunConfig.noise = sigma / diagonal``
+* **training time** (left out by ``--skip train``): a student retrained with ``RunConfig.noise = sigma / diagonal``
   (the noise is a fraction of the grid diagonal, the category mean diagonal; with
   several categories their mean is used) or ``RunConfig.pips_dropout = p``, sharing the
   seed's teacher and sampler, evaluated unperturbed.
@@ -34,6 +34,7 @@ from pipspose.experiments.common import (
     mean_std,
     new_figure,
     save_figure,
+    skip_rows,
     train_variant,
     write_tables,
 )
@@ -134,6 +135,8 @@ def _plot(ctx: ExperimentContext, rows: list[dict[str, Any]]) -> Path:
             ax = axes[row_i][col]
             for when, style in (("test", "o-"), ("train", "s--")):
                 sel = [r for r in rows if r["kind"] == kind and r["when"] == when]
+                if not sel:
+                    continue
                 sel.sort(key=lambda r: r["level"])
                 m = [mean_std(r[key])[0] for r in sel]
                 e = [mean_std(r[key])[1] for r in sel]
@@ -149,6 +152,9 @@ def _plot(ctx: ExperimentContext, rows: list[dict[str, Any]]) -> Path:
 
 def run(ctx: ExperimentContext) -> ExperimentResult:
     """``pipspose experiment perturbation``."""
+    # "--skip train" leaves the retrained students out (6 a seed): the test-time rows
+    # need only the seed's full-method student.
+    whens = [w for w, _ in skip_rows(ctx, [("train", None), ("test", None)], keep="test")]
     data = ensure_data(ctx)
     keys = [k for k, _ in METRICS]
     cells: dict[tuple[str, str, float], list[dict[str, Any]]] = {}
@@ -164,6 +170,8 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
             cells.setdefault(("dropout", "test", p), []).append(
                 evaluate_perturbed(ctx, run_dir, data, 0.0, p, name)
             )
+        if "train" not in whens:
+            continue
         for sigma in NOISES_CM:
             frac = sigma / 100.0 / diag
             if abs(frac - default_noise) <= 0.02 * default_noise:  # the default student
@@ -193,7 +201,7 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
                     (kind, when, level))  # fmt: skip
 
     parts = []
-    for when in ("test", "train"):
+    for when in [w for w in ("test", "train") if w in whens]:
         base = mean_std(acc("noise", when, 0.0))[0]
         if not base > TOLERANCE:  # nothing to lose: a drop cannot be measured
             parts.append(f"at {when}: inconclusive (unperturbed 5°5cm {base:.3f} <= {TOLERANCE})")
@@ -220,6 +228,8 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
         "'1 cm' training row is the preset's default student noise (1 % of the diagonal).",
         "The paper gives no numbers for this study, only the two sentences tested here.",
     ]
+    if ctx.skip:
+        notes.append("Training-time rows left out of this call (--skip train).")
     fig = _plot(ctx, rows)
     cols = [("kind", "perturbation"), ("when", "applied at"), ("setting", "level"), *METRICS,
             ("num_pips_s", "#P_S")]  # fmt: skip
