@@ -194,6 +194,7 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
         for k in keys:
             row[k] = [float(s.get(k, math.nan)) for s in summs]
         row["num_pips_s"] = [float(s.get("num_pips_s", math.nan)) for s in summs]
+        row["num_queries"] = [float(s.get("num_queries", math.nan)) for s in summs]
         rows.append(row)
 
     def acc(kind: str, when: str, level: float) -> list[float]:
@@ -226,12 +227,14 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
         "perturbed before the field is queried. Training-time rows: a student retrained "
         "with the perturbation (teacher and sampler shared), evaluated unperturbed; the "
         "'1 cm' training row is the preset's default student noise (1 % of the diagonal).",
+        "#P_S is the sampler's selection; 'fit points' are the queries left after the "
+        "test-time dropout, which the field and the pose fit use.",
         "The paper gives no numbers for this study, only the two sentences tested here.",
     ]
     if ctx.skip:
         notes.append("Training-time rows left out of this call (--skip train).")
     fig = _plot(ctx, rows)
     cols = [("kind", "perturbation"), ("when", "applied at"), ("setting", "level"), *METRICS,
-            ("num_pips_s", "#P_S")]  # fmt: skip
+            ("num_pips_s", "#P_S"), ("num_queries", "fit points")]  # fmt: skip
     return write_tables(ctx, rows, cols, None, title="Perturbation of the PIPS-S points",
                         verdict=verdict, notes=notes, figures=[fig])  # fmt: skip
