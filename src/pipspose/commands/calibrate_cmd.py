@@ -76,7 +76,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     results, _ = estimate_samples(ests, samples, args.batch_size, args.device)
     records, short, symmetric = {}, [], []
     for cat in ests:
-        mine = [r for r in results if r.sample.category == cat]
+        mine = [r for r in results if _key(r.sample) == cat]
         d2 = asymmetric_d2(mine)
         if mine and all(r.sample.symmetry.axis is not None for r in mine):
             symmetric.append(cat)  # e.g. bottle, bowl, can: no rotation error to calibrate
@@ -112,3 +112,10 @@ def run_calibrate(args: argparse.Namespace) -> int:
             print(f"  wrote {write_calibration(args.run / cat / args.student, rec)}")
     print("(nominal: 1sigma 0.68, 2sigma 0.95; 2-fold: coverage with k fitted on the other half)")
     return 0
+
+
+def _key(sample: object) -> str:
+    """The estimator key of a sample: its category, or ``obj_<id>`` at instance level
+    (as :func:`pipspose.commands.eval_run.estimate_samples` groups them)."""
+    cat = getattr(sample, "category", None)
+    return cat if cat is not None else f"obj_{int(getattr(sample, 'obj_id', -1)):06d}"
