@@ -33,12 +33,18 @@ def make_mini_data(folder: Path) -> Path:
     return folder
 
 
-def make_random_run(run: Path, seed: int = 0) -> Path:
-    """``RUN/mug/{student,sampler}/checkpoint.pt`` with random weights (tiny presets)."""
+def make_random_run(
+    run: Path, seed: int = 0, diagonal: float = 1.0, sampler_h: int | None = None
+) -> Path:
+    """``RUN/mug/{student,sampler}/checkpoint.pt`` with random weights (tiny presets):
+    ``diagonal`` is the category's mean diagonal in metres, ``sampler_h`` overrides the
+    sampler's voxels per side."""
     torch.manual_seed(seed)
     fcfg = field_preset("tiny")
-    scfg = sampler_preset("tiny").replace(grid_diagonal=1.0)
-    data = {"category": "mug", "num_objects": 2, "num_points": N_POINTS, "diagonal": 1.0}
+    scfg = sampler_preset("tiny").replace(grid_diagonal=diagonal)
+    if sampler_h is not None:
+        scfg = scfg.replace(h=sampler_h)
+    data = {"category": "mug", "num_objects": 2, "num_points": N_POINTS, "diagonal": diagonal}
     save_checkpoint(
         run / "mug" / "student" / "checkpoint.pt",
         model=ImplicitField(fcfg).state_dict(),

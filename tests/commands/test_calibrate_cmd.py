@@ -90,9 +90,8 @@ def test_too_few_objects_stop_with_one_line_and_write_nothing(
 
 
 def test_a_prediction_records_its_covariance_factor() -> None:
-    fields = {f: None for f in Prediction.__dataclass_fields__}
     eye = np.eye(3)
-    fields.update(R=eye, t=np.zeros(3), scale=1.0, extents=np.ones(3), cov6=np.eye(6),
+    fields = dict(R=eye, t=np.zeros(3), scale=1.0, extents=np.ones(3), cov6=np.eye(6),
                   rot_std_deg=np.ones(3), trans_std_m=np.ones(3), num_points=10, num_pips_c=1,
                   num_pips_s=1, num_queries=1, num_inliers=1, query_source="pips_s",
                   timings={}, K=eye, image_size=(4, 3), name="f", category="mug",

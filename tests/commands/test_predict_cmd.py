@@ -15,12 +15,9 @@ from PIL import Image
 
 from pipspose.cli import main
 from pipspose.commands.predict_cmd import match_frames
-from pipspose.configs import field_preset
 from pipspose.evaluation.bop_results import read_bop_results
-from pipspose.models.field import ImplicitField
-from pipspose.models.sampler import PipsNet, sampler_preset
 from pipspose.pose.estimator import EstimatorConfig, PoseEstimator
-from pipspose.training.checkpoint import save_checkpoint
+from tests.commands.mini_run import make_random_run
 from tests.pose.fakes import ExactField, GridSampler
 
 H, W = 60, 80
@@ -31,24 +28,8 @@ CAM = {"fx": 70.0, "fy": 70.0, "cx": 39.5, "cy": 29.5}
 def random_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A run folder (category mug) with random-weight student and sampler checkpoints
     in the trainer's format."""
-    run = tmp_path_factory.mktemp("predict_run")
-    torch.manual_seed(0)
-    fcfg = field_preset("tiny")
-    scfg = sampler_preset("tiny").replace(grid_diagonal=0.3, h=4)  # 64 voxels: fast
-    data = {"category": "mug", "num_objects": 2, "num_points": 200, "diagonal": 0.3}
-    save_checkpoint(
-        run / "mug" / "student" / "checkpoint.pt",
-        model=ImplicitField(fcfg).state_dict(),
-        step=2,
-        config={"stage": {"kind": "field", "field": fcfg.to_dict(), "data": data}},
-    )
-    save_checkpoint(
-        run / "mug" / "sampler" / "checkpoint.pt",
-        model=PipsNet(scfg).state_dict(),
-        step=2,
-        config={"stage": {"sampler": scfg.to_dict()}},
-    )
-    return run
+    # 64 voxels (h = 4): fast
+    return make_random_run(tmp_path_factory.mktemp("predict_run"), diagonal=0.3, sampler_h=4)
 
 
 def write_frame(folder: Path, stem: str, seed: int = 0, depth_mm: int = 900) -> dict[str, Path]:

@@ -54,12 +54,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run_calibrate(args: argparse.Namespace) -> int:
     """``pipspose calibrate``."""
-    from pipspose.commands.eval_run import (
-        asymmetric_d2,
-        estimate_samples,
-        load_estimators,
-        synth_samples,
-    )
+    from pipspose.commands.eval_run import asymmetric_d2, estimate_synth, estimator_key
     from pipspose.pose.calibration import (
         MIN_CALIBRATION,
         calibration_record,
@@ -68,19 +63,18 @@ def run_calibrate(args: argparse.Namespace) -> int:
 
     if args.batch_size < 1:
         raise InputError(f"--batch-size must be >= 1, got {args.batch_size}")
-    ests = load_estimators(args.run, args.category, args.device, args.student, cov_scale=1.0)
-    n_points = {e.config.n_points for e in ests.values()}
-    if len(n_points) != 1:
-        raise InputError(f"the run's categories were trained with different N {n_points}")
-    samples = synth_samples(args.data, args.split, n_points.pop(), args.seed)
-    results, _ = estimate_samples(ests, samples, args.batch_size, args.device)
+    # cov_scale=1: fit on the raw covariance, whatever calibration.json is there
+    ests, results, _ = estimate_synth(
+        args.run, args.data, args.split, args.student, args.category, args.device,
+        args.batch_size, args.seed, cov_scale=1.0,
+    )  # fmt: skip
     records, short, symmetric = {}, [], []
     for cat in ests:
-        mine = [r for r in results if _key(r.sample) == cat]
-        d2 = asymmetric_d2(mine)
+        mine = [r for r in results if estimator_key(r.sample) == cat]
         if mine and all(r.sample.symmetry.axis is not None for r in mine):
             symmetric.append(cat)  # e.g. bottle, bowl, can: no rotation error to calibrate
             continue
+        d2 = asymmetric_d2(mine)
         if d2.size < MIN_CALIBRATION:
             short.append(f"{cat} ({d2.size})")
             continue
@@ -112,10 +106,3 @@ def run_calibrate(args: argparse.Namespace) -> int:
             print(f"  wrote {write_calibration(args.run / cat / args.student, rec)}")
     print("(nominal: 1sigma 0.68, 2sigma 0.95; 2-fold: coverage with k fitted on the other half)")
     return 0
-
-
-def _key(sample: object) -> str:
-    """The estimator key of a sample: its category, or ``obj_<id>`` at instance level
-    (as :func:`pipspose.commands.eval_run.estimate_samples` groups them)."""
-    cat = getattr(sample, "category", None)
-    return cat if cat is not None else f"obj_{int(getattr(sample, 'obj_id', -1)):06d}"

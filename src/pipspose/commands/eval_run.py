@@ -133,6 +133,11 @@ def _estimate_batch(
     return res
 
 
+def estimator_key(sample: Sample) -> str:
+    """The estimator a sample goes to: its category, or ``obj_<id>`` at instance level."""
+    return sample.category if sample.category is not None else f"obj_{sample.obj_id:06d}"
+
+
 def estimate_samples(
     estimators: dict[str, PoseEstimator],
     samples: Iterable[tuple[str, Sample]],
@@ -170,7 +175,7 @@ def estimate_samples(
                 results.append(_null(est, s, split, str(err)))
 
     for split, s in tqdm(samples, desc="estimate", unit="obj", disable=not progress):
-        cat = s.category if s.category is not None else f"obj_{s.obj_id:06d}"
+        cat = estimator_key(s)
         if cat not in estimators:
             skipped[cat] = skipped.get(cat, 0) + 1
             continue
@@ -328,6 +333,30 @@ def _default_splits(data: Path, splits: Sequence[str] | None) -> list[str]:
     return found
 
 
+def estimate_synth(
+    run: Path,
+    data: Path,
+    splits: Sequence[str],
+    student: str = "student",
+    categories: Sequence[str] | None = None,
+    device: str = "cpu",
+    batch_size: int = 8,
+    seed: int = 0,
+    progress: bool = False,
+    **overrides: Any,
+) -> tuple[dict[str, PoseEstimator], list[ObjectResult], dict[str, int]]:
+    """Every object of ``DATA``'s ``splits`` estimated by the run's estimators (one per
+    category, all with the same ``N``): the estimators, the results in input order and
+    the skipped counts of :func:`estimate_samples`."""
+    ests = load_estimators(Path(run), categories, device, student, **overrides)
+    n_points = {e.config.n_points for e in ests.values()}
+    if len(n_points) != 1:
+        raise InputError(f"the run's categories were trained with different N {n_points}")
+    samples = synth_samples(Path(data), splits, n_points.pop(), seed)
+    results, skipped = estimate_samples(ests, samples, batch_size, device, progress)
+    return ests, results, skipped
+
+
 def evaluate_synth(
     run: Path,
     data: Path,
@@ -345,18 +374,11 @@ def evaluate_synth(
     and every object's record. ``overrides`` go to :class:`EstimatorConfig` (e.g.
     ``query_noise``, ``ransac_iters``)."""
     run, data = Path(run), Path(data)
-    ests = load_estimators(run, categories, device, student, **overrides)
-    n_points = {e.config.n_points for e in ests.values()}
-    if len(n_points) != 1:
-        raise InputError(f"the run's categories were trained with different N {n_points}")
     split_list = _default_splits(data, splits)
-    results, skipped = estimate_samples(
-        ests,
-        synth_samples(data, split_list, n_points.pop(), seed),
-        batch_size,
-        device,
-        progress,
-    )
+    ests, results, skipped = estimate_synth(
+        run, data, split_list, student, categories, device, batch_size, seed, progress,
+        **overrides,
+    )  # fmt: skip
     payload = summarize_results(results)
     payload["per_split"] = {
         sp: summarize_results([r for r in results if r.split == sp])

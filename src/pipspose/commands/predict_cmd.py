@@ -246,9 +246,10 @@ def _summary(pred, json_path: Path) -> str:
     t = ", ".join(f"{v:+.3f}" for v in pred.t)
     size = " x ".join(f"{v:.3f}" for v in pred.size)
     rstd, tstd = float(np.max(pred.rot_std_deg)), float(np.max(pred.trans_std_m)) * 100
+    cal = "calibrated" if pred.cov_calibrated else "raw"
     return (
         f"{pred.name}: {pred.category} t=({t}) m size {size} m, std <= {rstd:.1f} deg / "
-        f"{tstd:.1f} cm ({'calibrated' if pred.cov_calibrated else 'raw'}), PIPS-S {pred.num_pips_s}/{pred.num_pips_c} ({pred.query_source}), "
+        f"{tstd:.1f} cm ({cal}), PIPS-S {pred.num_pips_s}/{pred.num_pips_c} ({pred.query_source}), "
         f"{pred.timings['total'] * 1000:.0f} ms -> {json_path}"
     )
 

@@ -5,8 +5,9 @@ and random dropout of 0, 10, 30, 50 % of the points, at test time and at trainin
 * **test time**: the seed's full-method student, evaluated with
   ``PoseEstimator.from_run(..., query_noise=sigma / object_scale, query_dropout=p)``
   (``object_scale`` is the category mean diagonal in metres, so ``sigma`` is metric);
-* **training time** (left out by ``--skip train``): a student retrained with ``RunConfig.noise = sigma / diagonal``
-  (the noise is a fraction of the grid diagonal, the category mean diagonal; with
+* **training time** (left out by ``--skip train``): a student retrained with
+  ``RunConfig.noise = sigma / diagonal`` (the noise is a fraction of the grid
+  diagonal, the category mean diagonal; with
   several categories their mean is used) or ``RunConfig.pips_dropout = p``, sharing the
   seed's teacher and sampler, evaluated unperturbed.
 

@@ -454,7 +454,7 @@ class PoseEstimator(nn.Module):
         else:
             extents = box_extents(points.to(torch.float64), fit.transform, cfg.extent_quantile)
         t3 = time.perf_counter()
-        cov7 = fit.cov7 * cfg.cov_scale if cfg.cov_scale != 1.0 else fit.cov7
+        cov7 = fit.cov7 * cfg.cov_scale
         summ = summarize_covariance(cov7)
         return PoseEstimate(
             R=fit.transform.R,
