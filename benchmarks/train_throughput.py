@@ -101,9 +101,15 @@ def _timed(fn: Any) -> tuple[Any, float, float]:
 
 
 def preset_rows(
-    cfg: RunConfig, data: TrainingSet, out: Path, warmup: int, steps: int
+    cfg: RunConfig,
+    data: TrainingSet,
+    out: Path,
+    warmup: int,
+    steps: int,
+    student_queries: list[int] | None = None,
 ) -> list[dict[str, Any]]:
-    """Time every stage of ``cfg`` on ``data`` (training artefacts go to ``out``)."""
+    """Time every stage of ``cfg`` on ``data`` (training artefacts go to ``out``); the
+    student once per entry of ``student_queries`` (default: the preset's)."""
     rows = []
     # As `pipspose train all` does (the field `rotation_augment` is newer than some runs).
     augment = bool(getattr(cfg, "rotation_augment", False))
@@ -149,19 +155,21 @@ def preset_rows(
             "points_per_object": float(pips.count.float().mean()),
         }
     )
-    student = StudentStage(
-        data,
-        cfg.student_field(),
-        strategy=strategy,
-        batch_size=cfg.batch_size,
-        num_queries=cfg.student_queries,
-        prior_std=cfg.prior_std,
-        noise=cfg.noise,
-        rotation_augment=augment or cfg.student_backbone == "gcn3d",
-        pips=pips,
-    )
-    row, _ = _train_timed(student, out, warmup, steps, cfg.batch_size, cfg.student_queries)
-    rows.append(row)
+    for q in student_queries or [cfg.student_queries]:
+        student = StudentStage(
+            data,
+            cfg.student_field(),
+            strategy=strategy,
+            batch_size=cfg.batch_size,
+            num_queries=q,
+            prior_std=cfg.prior_std,
+            noise=cfg.noise,
+            rotation_augment=augment or cfg.student_backbone == "gcn3d",
+            pips=pips,
+        )
+        where = out if student_queries is None else out / f"student_q{q}"
+        row, _ = _train_timed(student, where, warmup, steps, cfg.batch_size, q)
+        rows.append(row)
     return rows
 
 
@@ -176,10 +184,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=1, help="torch threads (1: stable timings)")
     ap.add_argument("--out", default=None, help="scratch folder (default: a temporary one)")
     ap.add_argument("--json", action="store_true", help="one JSON object per line")
+    ap.add_argument("--student-queries", default=None,
+                    help="comma list of student query counts to time (default: the preset's)")  # fmt: skip
     args = ap.parse_args(argv)
     if args.steps < 1 or args.warmup < 1 or args.objects < 1:
         ap.error("--steps, --warmup and --objects must be >= 1 (a step is timed from the end "
                  "of the one before it)")  # fmt: skip
+    try:
+        queries = (
+            [int(q) for q in args.student_queries.split(",")] if args.student_queries else None
+        )
+    except ValueError:
+        ap.error(f"--student-queries {args.student_queries!r}: expected a comma list of ints")
+    if queries and min(queries) < 1:
+        ap.error(f"--student-queries {args.student_queries!r}: every count must be >= 1")
     if not Path(args.data).is_dir():
         ap.error(f"--data {args.data}: no such folder (make it with `pipspose data synth`)")
     torch.set_num_threads(args.threads)
@@ -195,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
             data = full.index(torch.arange(min(args.objects, len(full))))
             out = scratch / preset
             out.mkdir(parents=True, exist_ok=True)
-            for row in preset_rows(cfg, data, out, args.warmup, args.steps):
+            for row in preset_rows(cfg, data, out, args.warmup, args.steps, queries):
                 row = {
                     "preset": preset,
                     **row,

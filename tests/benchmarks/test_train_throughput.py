@@ -34,6 +34,31 @@ def test_train_throughput_tiny(tmp_path: Path, capsys: pytest.CaptureFixture) ->
     assert rows[3]["points_per_object"] >= 3
 
 
+def test_train_throughput_times_the_student_at_each_query_count(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    data = make_mini_dataset(tmp_path / "data")
+    mod = load_script("train_throughput")
+    argv = ["--data", str(data), "--presets", "tiny", "--objects", "2", "--steps", "1",
+            "--warmup", "1", "--out", str(tmp_path / "runs"), "--json",
+            "--student-queries", "8,32"]  # fmt: skip
+    assert mod.main(argv) == 0
+    rows = [json.loads(ln) for ln in capsys.readouterr().out.splitlines() if ln.strip()]
+    students = [r for r in rows if r["stage"] == "student"]
+    assert [r["queries"] for r in students] == [8, 32]
+    for q in (8, 32):
+        assert (
+            tmp_path / "runs" / "tiny" / f"student_q{q}" / "student" / "checkpoint.pt"
+        ).is_file()
+
+
+@pytest.mark.parametrize("bad", ["8,x", "0,8"])
+def test_train_throughput_rejects_bad_query_counts(tmp_path: Path, bad: str) -> None:
+    mod = load_script("train_throughput")
+    with pytest.raises(SystemExit):
+        mod.main(["--data", str(tmp_path), "--student-queries", bad])
+
+
 def test_train_throughput_needs_data(tmp_path: Path) -> None:
     mod = load_script("train_throughput")
     with pytest.raises(SystemExit):

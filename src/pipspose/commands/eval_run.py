@@ -126,7 +126,7 @@ def _estimate_batch(
                 int(out.num_pips_s[b]),
                 out.query_source[b],
                 float(out.num_inliers[b]) / max(int(out.num_queries[b]), 1),
-                tuple(per),
+                (per.sampler_s, per.field_s, per.fit_s),
                 num_queries=int(out.num_queries[b]),
             )
         )
@@ -418,8 +418,8 @@ def run_synth(args: argparse.Namespace) -> int:
         args.progress,
         **overrides,
     )
-    keys = ("rot_err_mean_deg", "rot_err_median_deg", "trans_err_mean_cm", "acc_5deg")
-    keys += ("acc_5deg5cm", "num_pips_c", "num_pips_s", "count", "failed")
+    keys = ("rot_err_mean_deg", "rot_err_median_deg", "trans_err_mean_cm", "acc_5deg",
+            "acc_5deg5cm", "num_pips_c", "num_pips_s", "count", "failed")  # fmt: skip
     for name, summ in [("all", payload), *payload["per_split"].items()]:
         print(f"{name:<18}" + "  ".join(f"{k}={_num(summ[k])}" for k in keys))
     if args.json_out:
