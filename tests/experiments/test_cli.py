@@ -162,8 +162,11 @@ def test_skip_refusals(tmp_path, monkeypatch, capsys, name, row, msg) -> None:
     assert msg in capsys.readouterr().err
 
 
-def test_cli_errors_exit_2(tmp_path) -> None:
+def test_cli_errors_exit_2(tmp_path, capsys) -> None:
     assert cli_main(["experiment", "main", "--seeds", "0", "--work", str(tmp_path)]) == 2
+    argv = ["experiment", "main", "--test-frames", "0", "--work", str(tmp_path)]
+    assert cli_main(argv) == 2
+    assert "test frames must be an int >= 1, got 0" in capsys.readouterr().err
     with pytest.raises(SystemExit) as e:
         cli_main(["experiment", "nosuch"])
     assert e.value.code == 2

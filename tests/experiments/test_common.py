@@ -142,6 +142,36 @@ def test_write_tables_md_csv_paper_and_std(tmp_path: Path) -> None:
     got = list(csv.reader(res.csv_path.open()))
     assert got[0] == ["method", "acc", "acc_std", "note"]
     assert float(got[1][1]) == pytest.approx(0.6) and float(got[2][2]) == 0.0
+    assert "frames in every test split" not in md
+    ctx.test_frames = 60
+    md = write_tables(ctx, rows, [("method", "method")], title="Demo", verdict="v").md_path
+    assert "seeds: [0, 1]; 60 frames in every test split" in md.read_text()
+
+
+def test_test_frames_grow_the_data_and_key_the_eval_cache(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import dataclasses
+
+    from pipspose.data.synthetic import presets
+
+    mini = presets.SynthPreset("tiny", ("mug",), presets._frames(2, 1), 48, 36,
+                               instances=1, test_instances=1, chamfer_points=100)  # fmt: skip
+    monkeypatch.setitem(presets.PRESETS, "tiny", mini)
+    data = common.ensure_data(_ctx(tmp_path))
+    assert common._test_frames_of(data) == mini.test_frames()
+    assert common._grown_test_frames(data) is None  # the preset's own test set: old key
+    train = {p: p.read_bytes() for p in (data / "CAMERA" / "train").rglob("*") if p.is_file()}
+    grown = dataclasses.replace(_ctx(tmp_path), test_frames=3)
+    assert common.ensure_data(grown) == data
+    want = {s: 3 for s in mini.test_frames()}
+    assert common._test_frames_of(data) == common._grown_test_frames(data) == want
+    assert train and all(p.read_bytes() == b for p, b in train.items())  # train unchanged
+    assert len(list((data / "CAMERA" / "test_noise").rglob("*_depth.png"))) == 3
+    with pytest.raises(InputError, match="holds 3 frames in each test split.*--test-frames"):
+        common.ensure_data(_ctx(tmp_path))  # never a silent shrink (or silent 3 frames)
+    with pytest.raises(InputError, match="test frames must be an int >= 1"):
+        dataclasses.replace(_ctx(tmp_path), test_frames=0)
 
 
 def test_difference_verdict_needs_more_than_the_spread() -> None:

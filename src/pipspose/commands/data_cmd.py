@@ -57,6 +57,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="with --shapenet: synset ids or category names to use (default: the preset's "
         "categories present in DIR)",
     )
+    s.add_argument(
+        "--test-frames",
+        type=int,
+        default=None,
+        help="frames in every test split instead of the preset's; train stays the same, "
+        "so an existing --out grows in place (a larger test set for trained runs)",
+    )
     s.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     s.set_defaults(func=_synth)
     st = dsub.add_parser("stats", help="statistics of a NOCS or BOP dataset folder")
@@ -90,6 +97,7 @@ def _synth(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         shapenet=args.shapenet,
         synsets=args.synsets,
+        test_frames=args.test_frames,
     )
     dt = time.perf_counter() - t0
     log.info("%d frames in %s (%d rendered now) in %.1f s", res.frames, res.out, res.rendered, dt)

@@ -41,6 +41,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--category", action="append", default=None, help="category (repeatable)")
     p.add_argument("--progress", action="store_true", help="show progress bars")
     p.add_argument(
+        "--test-frames", type=int, default=None, metavar="N",
+        help="frames in every test split instead of the data preset's (training data "
+        "unchanged, so trained runs are reused and evaluated on the larger test set)",
+    )  # fmt: skip
+    p.add_argument(
         "--skip", action="append", default=None, metavar="ROW",
         help=f"leave a row out (repeatable; {', '.join(_SKIPPABLE)} only), e.g. a costly "
         "row not trained for every seed (perturbation: 'train', the retrained students); "
@@ -72,6 +77,7 @@ def _main(args: argparse.Namespace) -> int:
         progress=args.progress,
         command=_command_line(args),
         skip=tuple(args.skip or ()),
+        test_frames=args.test_frames,
     )
     res = fn(ctx)
     print(f"{res.name}: {res.verdict}")
@@ -92,6 +98,8 @@ def _command_line(args: argparse.Namespace) -> str:
         parts += ["--category", c]
     for r in args.skip or []:
         parts += ["--skip", r]
+    if args.test_frames is not None:
+        parts += ["--test-frames", str(args.test_frames)]
     if args.work is not None:
         parts += ["--work", str(args.work)]
     if args.out != Path("docs/results"):

@@ -115,6 +115,8 @@ class ExperimentContext:
     """The exact command line, written into the report."""
     skip: tuple[str, ...] = ()
     """Row labels to leave out (``--skip``; only experiments that list their rows)."""
+    test_frames: int | None = None
+    """Frames in every test split instead of the data preset's (``--test-frames``)."""
     started: float = field(default_factory=time.perf_counter)
 
     def __post_init__(self) -> None:
@@ -122,6 +124,9 @@ class ExperimentContext:
             raise InputError(f"preset must be one of {sorted(RUN_PRESETS)}, got {self.preset!r}")
         if not self.seeds or any(isinstance(s, bool) or not isinstance(s, int) for s in self.seeds):
             raise InputError(f"seeds must be a non-empty list of ints, got {self.seeds!r}")
+        tf = self.test_frames
+        if tf is not None and (isinstance(tf, bool) or not isinstance(tf, int) or tf < 1):
+            raise InputError(f"test frames must be an int >= 1, got {tf!r}")
         self.out_dir, self.work_dir = Path(self.out_dir), Path(self.work_dir)
 
     def wall_s(self) -> float:
@@ -154,15 +159,45 @@ def ensure_data(ctx: ExperimentContext, fmt: str = "nocs", seed: int = 0) -> Pat
     """The synthetic benchmark of the context's preset in ``work/data/<fmt>_s<seed>``,
     generated (or finished) if needed; returns its root."""
     from pipspose.data.synthetic.generate import generate_dataset
+    from pipspose.data.synthetic.presets import PRESETS
 
     out = ctx.work_dir / "data" / f"{fmt}_s{seed}"
-    if not (out / "synth_info.json").is_file():
+    preset = PRESETS[SYNTH_PRESET[ctx.preset]]
+    if ctx.test_frames is not None:
+        preset = preset.with_test_frames(ctx.test_frames)
+    info = out / "synth_info.json"
+    # Generate when missing, or when the folder's test splits are not the ones asked
+    # (generate_dataset grows them in place, or refuses to shrink them with the reason).
+    if not info.is_file() or _test_frames_of(out) != preset.test_frames():
         workers = max(1, min(2, os.cpu_count() or 1))
         generate_dataset(
-            out, SYNTH_PRESET[ctx.preset], fmt=fmt, seed=seed, workers=workers,
-            progress=ctx.progress,
+            out, preset, fmt=fmt, seed=seed, workers=workers, progress=ctx.progress,
         )  # fmt: skip
     return out
+
+
+def _test_frames_of(data: Path) -> dict[str, int] | None:
+    """``{test split: frames}`` of a generated folder's ``synth_info.json`` (None: none)."""
+    try:
+        splits = json.loads((Path(data) / "synth_info.json").read_text())["splits"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return {s: int(n) for s, n in splits.items() if s != "train"}
+
+
+def _grown_test_frames(data: Path) -> dict[str, int] | None:
+    """The test frame counts of ``data`` when they differ from its preset's (a folder
+    grown by ``--test-frames``), else None."""
+    from pipspose.data.synthetic.presets import PRESETS
+
+    have = _test_frames_of(data)
+    try:
+        name = json.loads((Path(data) / "synth_info.json").read_text())["preset"]["name"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if have is None or name not in PRESETS or have == PRESETS[name].test_frames():
+        return None
+    return have
 
 
 def _apply_overrides(cfg: RunConfig, overrides: dict[str, Any]) -> RunConfig:
@@ -416,8 +451,9 @@ def evaluate(
 ) -> dict[str, Any]:
     """``{"all": summary, "per_split": {split: summary}}`` (``eval_run.summarize_results``
     keys: rot_err_mean_deg, acc_5deg5cm, num_pips_s, ...) of :func:`estimate`. Cached
-    in ``RUN/eval/exp_<student>[_<hash of overrides>].json``, keyed by the data, the
-    splits, the overrides and the student checkpoints' (and calibration files') mtimes."""
+    in ``RUN/eval/exp_<student>[_<hash of overrides>].json``, keyed by the data (and its
+    test frame counts when grown), the splits, the overrides and the student checkpoints'
+    (and calibration files') mtimes."""
     from pipspose.commands.eval_run import summarize_results
 
     run, data = Path(run), Path(data)
@@ -431,6 +467,9 @@ def evaluate(
     cal = [run / c / student_name / CALIBRATION_FILE for c in cats]
     if any(p.is_file() for p in cal):  # only then, so older caches stay valid
         key["calibration_mtimes"] = [p.stat().st_mtime_ns if p.is_file() else None for p in cal]
+    grown = _grown_test_frames(data)
+    if grown is not None:  # likewise: only for a test set grown by --test-frames
+        key["test_frames"] = grown
     tag = ""
     if overrides:
         import hashlib

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import json
 import os
@@ -101,6 +102,41 @@ def test_refuses_a_folder_of_another_dataset(clean_runs: dict[str, Path], tmp_pa
         gen.generate_dataset(tmp_path / "e", MINI, "nocs", workers=0)
 
 
+@pytest.mark.parametrize("fmt", gen.FORMATS)
+def test_test_frames_grow_a_folder_in_place(
+    fmt: str, clean_runs: dict[str, Path], tmp_path: Path
+) -> None:
+    grown, fresh = tmp_path / "grown", tmp_path / "fresh"
+    shutil.copytree(clean_runs[fmt], grown)
+    res = gen.generate_dataset(grown, MINI, fmt, seed=7, progress=False, test_frames=4)
+    assert res.frames == 6 + 4 * 4 and res.rendered == 4 * 2  # only the new test frames
+    # The same bytes as a folder generated with 4 test frames from the start ...
+    gen.generate_dataset(fresh, MINI.with_test_frames(4), fmt, seed=7, progress=False)
+    assert _tree(grown) == _tree(fresh)
+    info = json.loads((grown / "synth_info.json").read_text())
+    assert info["splits"] == {"train": 6, **{s: 4 for s in gen.SPLITS if s != "train"}}
+    # ... and the training split and the first test frames are those of the clean run.
+    old = _tree(clean_runs[fmt])
+    same = [k for k in old if "/frames/" in k]  # every frame's record of the clean run
+    assert same and all(_tree(grown)[k] == old[k] for k in same)
+    if fmt == "nocs":
+        train = [k for k in old if k.startswith("CAMERA/train/")]
+        assert train and all(_tree(grown)[k] == old[k] for k in train)
+
+
+def test_test_frames_never_shrink_a_folder(clean_runs: dict[str, Path], tmp_path: Path) -> None:
+    shutil.copytree(clean_runs["nocs"], tmp_path / "d")
+    gen.generate_dataset(tmp_path / "d", MINI, "nocs", seed=7, progress=False, test_frames=3)
+    with pytest.raises(InputError, match=r"holds 3 frames in each test split.*--test-frames"):
+        gen.generate_dataset(tmp_path / "d", MINI, "nocs", seed=7, progress=False)
+    with pytest.raises(InputError, match="another preset"):  # train is still compared
+        five = dataclasses.replace(MINI, frames=gen._frames(5, 3))
+        gen.generate_dataset(tmp_path / "d", five, "nocs", seed=7, progress=False)
+    for bad in (0, -2, True, 2.5):
+        with pytest.raises(InputError, match="test frames must be an int >= 1"):
+            gen.generate_dataset(tmp_path / "e", MINI, "nocs", test_frames=bad)  # type: ignore[arg-type]
+
+
 def test_nocs_frames_read_back(clean_runs: dict[str, Path]) -> None:
     from pipspose.data.nocs_io import read_nocs_frame
 
@@ -182,6 +218,11 @@ def test_cli_synth(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     )
     assert args.func(args) == 0
     assert json.loads((tmp_path / "synth_info.json").read_text())["seed"] == 3
+    more = parser.parse_args(["data", "synth", "--format", "bop", "--out", str(tmp_path),
+                              "--seed", "3", "--no-progress", "--test-frames", "3"])  # fmt: skip
+    assert more.func(more) == 0
+    info = json.loads((tmp_path / "synth_info.json").read_text())
+    assert info["splits"]["test_noise"] == 3 and info["splits"]["train"] == 6
 
 
 def test_tabletop_scenes(tmp_path: Path) -> None:

@@ -232,11 +232,26 @@ def _check_existing(
     want = json.loads(json.dumps(asdict(preset)))
     src = source.key() if source is not None else None
     old_src = (old.get("shapenet") or {}).get("source")
-    if (old.get("preset"), old.get("seed"), old.get("format"), old_src) != (want, seed, fmt, src):
+
+    def but_test_frames(p: Any) -> Any:  # the test frame counts may grow (test_frames)
+        if not isinstance(p, dict) or not isinstance(p.get("frames"), list):
+            return p
+        return {**p, "frames": [f for f in p["frames"] if f and f[0] == "train"]}
+
+    old_key = (but_test_frames(old.get("preset")), old.get("seed"), old.get("format"), old_src)
+    if old_key != (but_test_frames(want), seed, fmt, src):
         raise InputError(
             f"{out} already holds a dataset with another preset/seed/format/ShapeNet source "
             f"({old.get('preset', {}).get('name')}, seed {old.get('seed')}, "
             f"{old.get('format')}, {old_src}); choose an empty --out"
+        )
+    have = {s: n for s, n in old.get("splits", {}).items() if s != "train"}
+    fewer = {s: n for s, n in preset.test_frames().items() if n < have.get(s, 0)}
+    if fewer:
+        raise InputError(
+            f"{out} holds {max(have.values())} frames in each test split, more than the "
+            f"{min(fewer.values())} asked: pass test frames {max(have.values())} (--test-frames) "
+            f"or choose an empty --out (a test set only grows in place)"
         )
 
 
@@ -268,6 +283,7 @@ def generate_dataset(
     frame_filter: Callable[[str, int], bool] | None = None,
     shapenet: Path | str | None = None,
     synsets: Sequence[str] | None = None,
+    test_frames: int | None = None,
 ) -> GenerateResult:
     """Generate (or finish) the synthetic benchmark in ``out``.
 
@@ -283,6 +299,9 @@ def generate_dataset(
             the preset's instance counts, sizes and frame counts are kept.
         synsets: with ``shapenet``, the synset ids or category names to use (default:
             the preset's categories found in the folder); they become the categories.
+        test_frames: frames in every test split instead of the preset's. The training
+            split and the first test frames do not change, so an existing folder grows
+            in place (a larger test set for runs trained on it); it never shrinks.
     """
     if fmt not in FORMATS:
         raise InputError(f"format must be one of {FORMATS}, got {fmt!r}")
@@ -292,6 +311,8 @@ def generate_dataset(
         raise InputError("synsets choose ShapeNet models: give the ShapeNetCore folder too")
     source = None if shapenet is None else ShapeNetSource(str(shapenet), tuple(synsets or ()))
     preset, source = _resolve_preset(preset, source)
+    if test_frames is not None:
+        preset = preset.with_test_frames(test_frames)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     _check_existing(out, preset, seed, fmt, source)

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from pipspose.data.synthetic import scenes, shapes
+from pipspose.errors import InputError
 
 __all__ = ["FORMATS", "POOL_OF", "PRESETS", "SPLITS", "SynthPreset"]
 
@@ -36,6 +37,24 @@ class SynthPreset:
     """Inclusive range of objects per tabletop frame."""
     chamfer_points: int = 2000
     """Surface samples per mesh for the Chamfer distance to the mean shape."""
+
+    def with_test_frames(self, n: int) -> SynthPreset:
+        """The same preset with ``n`` frames in every test split (train unchanged).
+
+        Frames are seeded by ``(seed, split, index)``, so the training split and the
+        first test frames stay byte-identical: a larger test set for runs already
+        trained on the preset's data.
+
+        >>> dict(PRESETS["tiny"].with_test_frames(60).frames)["test_noise"]
+        60
+        """
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise InputError(f"test frames must be an int >= 1, got {n!r}")
+        return replace(self, frames=tuple((s, k if s == "train" else n) for s, k in self.frames))
+
+    def test_frames(self) -> dict[str, int]:
+        """``{test split: frames}``."""
+        return {s: k for s, k in self.frames if s != "train"}
 
 
 def _frames(train: int, test: int) -> tuple[tuple[str, int], ...]:
