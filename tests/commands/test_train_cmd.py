@@ -155,6 +155,22 @@ def test_stage_checkpoint_of_another_config_is_refused(data: Path, tmp_path: Pat
     assert ckpt.read_bytes() == before
 
 
+def test_training_time_dropout_reaches_the_student(data: Path, tmp_path: Path) -> None:
+    # Regression: RunConfig.pips_dropout named the stage folder but never reached
+    # StudentStage, so the perturbation study's "dropout at train" students were
+    # bit-identical copies of the default one.
+    cfg = small_run_config(data, categories=("laptop",))
+    drop = cfg.replace(pips_dropout=0.5)
+    run_training(cfg, "all", tmp_path / "a", progress=False)
+    run_training(drop, "all", tmp_path / "b", progress=False)  # same teacher and sampler
+    name = student_stage_name(drop)
+    assert name == "field_pips_s_drop0.5"
+    a = load_checkpoint(tmp_path / "a" / "laptop" / "student" / "checkpoint.pt")
+    b = load_checkpoint(tmp_path / "b" / "laptop" / name / "checkpoint.pt")
+    assert a.config["stage"]["pips_dropout"] == 0.0 and b.config["stage"]["pips_dropout"] == 0.5
+    assert not all(torch.equal(a.model[k], b.model[k]) for k in a.model)
+
+
 def test_student_stage_names() -> None:
     from pipspose.configs.run_presets import run_preset
 

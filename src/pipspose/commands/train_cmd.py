@@ -381,6 +381,7 @@ def _train_category(
             noise=cfg.noise,
             near_surface_sigma=cfg.near_surface_sigma,
             rotation_augment=cfg.rotation_augment or cfg.student_backbone == "gcn3d",
+            pips_dropout=cfg.pips_dropout,
             pips=stand_in if strategy in PIPS_STRATEGIES else None,
             device=device,
             rgb=cfg.rgb,
