@@ -56,8 +56,11 @@ def test_read_curve_picks_one_scalar(tmp_path: Path):
 def test_end_to_end_tiny(tmp_path):
     from pipspose.cli import main
 
-    rc = main(["experiment", "crosstask", "--preset", "tiny", "--max-steps", "2",
-               "--work", str(tmp_path / "w"), "--out", str(tmp_path / "o")])  # fmt: skip
+    # Two seeds: part (b) of seed 1 once trained on the NOCS data of seed 1 while its base
+    # run had seed 0's, and failed (reported as "(b) not run").
+    rc = main(["experiment", "crosstask", "--preset", "tiny", "--max-steps", "2", "--seeds",
+               "2", "--work", str(tmp_path / "w"), "--out", str(tmp_path / "o")])  # fmt: skip
     assert rc == 0
     md = (tmp_path / "o" / "crosstask.md").read_text()
     assert "PIPS-C" in md and (tmp_path / "o" / "crosstask_curves.png").is_file()
+    assert "(b) not run" not in md and "PIPS_CAT" in md

@@ -225,7 +225,7 @@ def _sampler_reuse(ctx: ExperimentContext, seed: int) -> dict[str, float]:
                                          categories=tuple(objs))  # fmt: skip
     info = json.loads((data / "synth_info.json").read_text())
     cat_of = {f"obj_{int(i['obj_id']):06d}": i["category"] for i in info["instances"]}
-    nocs = ensure_data(ctx, seed=seed)
+    nocs = ensure_data(ctx)  # every seed's base run is trained on the data of seed 0
     cat_cfg = base_config(ctx, nocs, seed).replace(
         categories=tuple(sorted({cat_of[o] for o in objs}))
     )
