@@ -20,6 +20,7 @@ from pipspose.experiments.common import (
     write_tables,
 )
 from pipspose.experiments.registry import EXPERIMENTS, ExperimentSpec, get_experiment
+from pipspose.experiments.report import ONE_SEED_AHEAD
 
 
 def _ctx(tmp_path: Path, seeds=(0,), name: str = "t") -> ExperimentContext:
@@ -180,8 +181,13 @@ def test_difference_verdict_needs_more_than_the_spread() -> None:
     assert "does not reproduce" in difference_verdict(other, ours, "a", "c")
     noisy = {"a": [0.9, 0.1]}
     assert "does not reproduce" in difference_verdict(noisy, {"a": [0.45, 0.45]}, "a", "c")
-    lower = difference_verdict({"e": [1.0]}, {"e": [2.0]}, "e", "c", higher_better=False)
+    lower = difference_verdict({"e": [1.0, 1.1]}, {"e": [2.0, 2.2]}, "e", "c",
+                               higher_better=False)  # fmt: skip
     assert lower.endswith(": reproduces")
+    # One seed: no spread to test a lead against, so it is not called a reproduction.
+    one = difference_verdict({"a": [0.0625]}, {"a": [0.05]}, "a", "c")
+    assert one == "c: difference +1.25 points, one seed: " + ONE_SEED_AHEAD
+    assert "does not reproduce" in difference_verdict({"a": [0.05]}, {"a": [0.0625]}, "a", "c")
 
 
 def test_registry_names_and_missing_module(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -32,6 +32,7 @@ from pipspose.experiments.common import (
     skip_rows,
     write_tables,
 )
+from pipspose.experiments.report import ONE_SEED_AHEAD
 
 __all__ = ["ABLATION_VARIANTS", "run"]
 
@@ -110,6 +111,9 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
         f"the full method beats {wins} of {len(checks)} ablated variants on 5°5cm "
         f"(the paper: all of them){': reproduces' if wins == len(checks) else ''}"
     )
+    if len(ctx.seeds) == 1:
+        ahead = sum(c.endswith(ONE_SEED_AHEAD) for c in checks)
+        verdict += f" (one seed: ahead of {ahead}, untested)"
     notes += checks
     # 5°5cm is 0 for most rows at CPU scale, so the rotation median is reported too.
     rot = [
@@ -120,6 +124,8 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
     ]  # fmt: skip
     rot_wins = sum(c.endswith(": reproduces") for c in rot)
     verdict += f"; it has a lower rotation median than {rot_wins} of {len(rot)}"
+    if len(ctx.seeds) == 1:
+        verdict += f" (one seed: {sum(c.endswith(ONE_SEED_AHEAD) for c in rot)}, untested)"
     notes += rot
     if "w/o SO(3)-equivariance" in res:
         ho_full = metric_row(res[FULL], ["acc_5deg5cm"], _HOLDOUT)

@@ -24,6 +24,7 @@ if TYPE_CHECKING:
     from pipspose.experiments.common import ExperimentContext
 
 __all__ = [
+    "ONE_SEED_AHEAD",
     "ExperimentResult",
     "PaperTable",
     "difference_verdict",
@@ -234,6 +235,10 @@ def seed_mean(row: dict[str, Any], key: str) -> float:
     return mean_std(v if isinstance(v, list | tuple) else [v])[0]
 
 
+#: :func:`difference_verdict`'s word for a favourable difference on a single seed.
+ONE_SEED_AHEAD = "ahead on one seed, untested (no spread over seeds)"
+
+
 def difference_verdict(
     ours: dict[str, Any],
     other: dict[str, Any],
@@ -245,7 +250,8 @@ def difference_verdict(
 ) -> str:
     """``"<claim>: ours - other = X <unit> (mean over seeds; std S): reproduces"``, or
     "does not reproduce at this scale", from two metric rows. Reproduces when the mean
-    difference favours ours; with several seeds it must also exceed its std."""
+    difference favours ours by more than its std over seeds. With one seed there is no
+    spread to test against, so a favourable difference is :data:`ONE_SEED_AHEAD`."""
     a, b = ours.get(key), other.get(key)
     a = list(a) if isinstance(a, list | tuple) else [a]
     b = list(b) if isinstance(b, list | tuple) else [b]
@@ -257,5 +263,7 @@ def difference_verdict(
     if len(diffs) > 1 and abs(m) <= s:
         good = False
     word = "reproduces" if good else "does not reproduce at this scale"
+    if good and len(diffs) == 1:
+        word = ONE_SEED_AHEAD
     spread = f", std {s:.2g} over {len(diffs)} seeds" if len(diffs) > 1 else ", one seed"
     return f"{claim}: difference {m:+.3g} {unit}{spread}: {word}"
