@@ -12,9 +12,9 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
+from typing import Any
 
 import pytest
-import torch
 
 from pipspose.training.checkpoint import load_checkpoint
 from tests.training.conftest import make_mini_dataset
@@ -112,11 +112,16 @@ def test_two_processes_train_the_one_process_teacher_without_batch_norm(
     b = load_checkpoint(tmp_path / "two" / "mug" / "teacher" / "checkpoint.pt")
     c = load_checkpoint(tmp_path / "one_step" / "mug" / "teacher" / "checkpoint.pt")
     assert a.step == b.step == 2 and c.step == 1
-    close = lambda x, y: all(  # noqa: E731
-        torch.allclose(x.model[k], y.model[k], rtol=1e-4, atol=1e-6) for k in x.model
-    )
-    assert close(a, b)
-    assert not close(a, c)  # one step moves the weights past the tolerance
+
+    def dist(x: Any, y: Any) -> float:
+        return sum(float(((x.model[k] - y.model[k]).double() ** 2).sum()) for k in x.model) ** 0.5
+
+    # Two ranks equal one process up to the all-reduce's summation order. Adam turns that
+    # rounding into ~1e-4 steps for the few weights whose gradient is ~0 (on one host an
+    # elementwise rtol 1e-4 check failed for 0.2 % of the weights), so the check is on
+    # the whole weight vector: within 1 % of what one more training step moves it
+    # (measured: 0.1 %). A wrong batch split or a missing gradient average is ~100 %.
+    assert dist(a, b) < 0.01 * dist(a, c)
     rows = json.loads((tmp_path / "two" / "train_summary.json").read_text())
     assert len(rows) == 1, "rank 1 must not append its own summary entry"
     assert [r["stage"] for r in rows[0]["rows"]] == ["load", "teacher"]
