@@ -124,9 +124,10 @@ class ExperimentContext:
             raise InputError(f"preset must be one of {sorted(RUN_PRESETS)}, got {self.preset!r}")
         if not self.seeds or any(isinstance(s, bool) or not isinstance(s, int) for s in self.seeds):
             raise InputError(f"seeds must be a non-empty list of ints, got {self.seeds!r}")
-        tf = self.test_frames
-        if tf is not None and (isinstance(tf, bool) or not isinstance(tf, int) or tf < 1):
-            raise InputError(f"test frames must be an int >= 1, got {tf!r}")
+        if self.test_frames is not None:  # the data preset's own check, before any training
+            from pipspose.data.synthetic.presets import PRESETS
+
+            PRESETS[SYNTH_PRESET[self.preset]].with_test_frames(self.test_frames)
         self.out_dir, self.work_dir = Path(self.out_dir), Path(self.work_dir)
 
     def wall_s(self) -> float:
@@ -176,13 +177,21 @@ def ensure_data(ctx: ExperimentContext, fmt: str = "nocs", seed: int = 0) -> Pat
     return out
 
 
-def _test_frames_of(data: Path) -> dict[str, int] | None:
-    """``{test split: frames}`` of a generated folder's ``synth_info.json`` (None: none)."""
+def _test_frames_and_preset(data: Path) -> tuple[dict[str, int], str] | None:
+    """``({test split: frames}, preset name)`` of a generated folder's
+    ``synth_info.json``; None when it has none (or an unreadable one)."""
     try:
-        splits = json.loads((Path(data) / "synth_info.json").read_text())["splits"]
-    except (OSError, ValueError, KeyError, TypeError):
+        info = json.loads((Path(data) / "synth_info.json").read_text())
+        frames = {s: int(n) for s, n in info["splits"].items() if s != "train"}
+        return frames, str(info["preset"]["name"])
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return None
-    return {s: int(n) for s, n in splits.items() if s != "train"}
+
+
+def _test_frames_of(data: Path) -> dict[str, int] | None:
+    """``{test split: frames}`` of a generated folder (None: not generated)."""
+    got = _test_frames_and_preset(data)
+    return None if got is None else got[0]
 
 
 def _grown_test_frames(data: Path) -> dict[str, int] | None:
@@ -190,14 +199,10 @@ def _grown_test_frames(data: Path) -> dict[str, int] | None:
     grown by ``--test-frames``), else None."""
     from pipspose.data.synthetic.presets import PRESETS
 
-    have = _test_frames_of(data)
-    try:
-        name = json.loads((Path(data) / "synth_info.json").read_text())["preset"]["name"]
-    except (OSError, ValueError, KeyError, TypeError):
+    got = _test_frames_and_preset(data)
+    if got is None or got[1] not in PRESETS or got[0] == PRESETS[got[1]].test_frames():
         return None
-    if have is None or name not in PRESETS or have == PRESETS[name].test_frames():
-        return None
-    return have
+    return got[0]
 
 
 def _apply_overrides(cfg: RunConfig, overrides: dict[str, Any]) -> RunConfig:

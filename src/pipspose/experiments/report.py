@@ -161,11 +161,7 @@ def write_tables(
         f"- command: `{ctx.command or 'pipspose experiment ' + ctx.name}`",
         f"- preset: {ctx.preset}; seeds: {list(ctx.seeds)}"
         + (f"; every stage capped at {ctx.max_steps} steps" if ctx.max_steps else "")
-        + (
-            f"; {tf} frames in every test split"
-            if (tf := getattr(ctx, "test_frames", None))
-            else ""
-        ),
+        + (f"; {ctx.test_frames} frames in every test split" if ctx.test_frames else ""),
         f"- machine: {machine_string()}",
         f"- wall time: {wall:.0f} s (including reused training)",
         f"- **verdict**: {verdict}",

@@ -246,12 +246,12 @@ def _check_existing(
             f"{old.get('format')}, {old_src}); choose an empty --out"
         )
     have = {s: n for s, n in old.get("splits", {}).items() if s != "train"}
-    fewer = {s: n for s, n in preset.test_frames().items() if n < have.get(s, 0)}
-    if fewer:
+    asked = preset.test_frames()
+    if any(n < have.get(s, 0) for s, n in asked.items()):
         raise InputError(
             f"{out} holds {max(have.values())} frames in each test split, more than the "
-            f"{min(fewer.values())} asked: pass test frames {max(have.values())} (--test-frames) "
-            f"or choose an empty --out (a test set only grows in place)"
+            f"{min(asked.values())} asked: pass test frames {max(have.values())} "
+            f"(--test-frames) or choose an empty --out (a test set only grows in place)"
         )
 
 
