@@ -36,6 +36,7 @@ import numpy as np
 from pipspose.configs.field_presets import FieldConfig
 from pipspose.configs.run_presets import RUN_PRESETS, RunConfig, run_preset
 from pipspose.errors import DataFormatError, InputError
+from pipspose.experiments.eval_cache import cached_summary, student_eval_key
 from pipspose.experiments.report import (
     ExperimentResult,
     PaperTable,
@@ -48,7 +49,6 @@ from pipspose.experiments.report import (
     write_tables,
 )
 from pipspose.models.sampler import SamplerConfig
-from pipspose.pose.calibration import CALIBRATION_FILE
 from pipspose.utils.atomic import atomic_write_json
 
 __all__ = [
@@ -434,18 +434,6 @@ def estimate(
     return results
 
 
-def cached_summary(cache: Path, key: dict[str, Any]) -> dict[str, Any] | None:
-    """The ``summary`` stored in ``cache`` when its ``key`` equals ``key`` (an
-    unreadable or stale cache file counts as a miss), else ``None``."""
-    if not cache.is_file():
-        return None
-    try:
-        old = json.loads(cache.read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-    return old["summary"] if old.get("key") == key else None
-
-
 def evaluate(
     ctx: ExperimentContext,
     run: Path,
@@ -456,25 +444,16 @@ def evaluate(
 ) -> dict[str, Any]:
     """``{"all": summary, "per_split": {split: summary}}`` (``eval_run.summarize_results``
     keys: rot_err_mean_deg, acc_5deg5cm, num_pips_s, ...) of :func:`estimate`. Cached
-    in ``RUN/eval/exp_<student>[_<hash of overrides>].json``, keyed by the data (and its
-    test frame counts when grown), the splits, the overrides and the student checkpoints'
-    (and calibration files') mtimes."""
+    in ``RUN/eval/exp_<student>[_<hash of overrides>].json`` under
+    :func:`~pipspose.experiments.eval_cache.student_eval_key` (data, splits, overrides,
+    checkpoint mtimes, estimation code)."""
     from pipspose.commands.eval_run import summarize_results
 
     run, data = Path(run), Path(data)
     cats = _trained_categories(run, student_name)
-    key = {
-        "data": str(data.resolve()),
-        "splits": sorted(splits) if splits else None,
-        "mtimes": [(run / c / student_name / "checkpoint.pt").stat().st_mtime_ns for c in cats],
-        "overrides": {k: overrides[k] for k in sorted(overrides or {})},
-    }
-    cal = [run / c / student_name / CALIBRATION_FILE for c in cats]
-    if any(p.is_file() for p in cal):  # only then, so older caches stay valid
-        key["calibration_mtimes"] = [p.stat().st_mtime_ns if p.is_file() else None for p in cal]
-    grown = _grown_test_frames(data)
-    if grown is not None:  # likewise: only for a test set grown by --test-frames
-        key["test_frames"] = grown
+    ovr = {k: overrides[k] for k in sorted(overrides or {})}
+    key = student_eval_key(run, data, student_name, cats,
+                           splits=sorted(splits) if splits else None, overrides=ovr)  # fmt: skip
     tag = ""
     if overrides:
         import hashlib

@@ -29,7 +29,6 @@ from pipspose.experiments.common import (
     ExperimentContext,
     ExperimentResult,
     base_config,
-    cached_summary,
     ensure_data,
     evaluate,
     mean_std,
@@ -39,6 +38,7 @@ from pipspose.experiments.common import (
     train_variant,
     write_tables,
 )
+from pipspose.experiments.eval_cache import cached_summary, student_eval_key
 from pipspose.utils.atomic import atomic_write_json
 
 __all__ = ["DROPOUTS", "NOISES_CM", "run", "evaluate_perturbed", "robust_within"]
@@ -69,7 +69,7 @@ def evaluate_perturbed(
 ) -> dict[str, Any]:
     """Summary (``eval_run.summarize_results``) of the run's student with test-time
     perturbed PIPS points; cached in ``RUN/eval/exp_perturb_<noise>_<dropout>.json``
-    keyed by the student checkpoints' mtimes."""
+    under :func:`~pipspose.experiments.eval_cache.student_eval_key`."""
     from pipspose.commands.eval_run import (
         _default_splits,
         estimate_samples,
@@ -81,10 +81,7 @@ def evaluate_perturbed(
 
     run, data = Path(run), Path(data)
     cats = find_categories(run, student)
-    key = {
-        "data": str(data.resolve()), "noise_cm": noise_cm, "dropout": dropout,
-        "mtimes": [(run / c / student / "checkpoint.pt").stat().st_mtime_ns for c in cats],
-    }  # fmt: skip
+    key = student_eval_key(run, data, student, cats, noise_cm=noise_cm, dropout=dropout)
     cache = run / "eval" / f"exp_perturb_{student}_{noise_cm:g}_{dropout:g}.json"
     hit = cached_summary(cache, key)
     if hit is not None:
