@@ -1,5 +1,5 @@
 """The house tooling, enforced by the suite: ruff (lint and format) on the whole tree
-and mypy on the typed packages (geometry, evaluation), as configured in pyproject.toml."""
+and mypy on the whole package, as configured in pyproject.toml."""
 
 import shutil
 import subprocess
@@ -23,7 +23,7 @@ def test_ruff_lint_and_format_are_clean():
     assert fmt.returncode == 0, fmt.stdout + fmt.stderr
 
 
-def test_mypy_on_geometry_and_evaluation():
+def test_mypy_on_the_package():
     pytest.importorskip("mypy")
     res = _run(sys.executable, "-m", "mypy")
     assert res.returncode == 0, res.stdout + res.stderr

@@ -335,6 +335,7 @@ def run_mechanics(
                 diagonal=diag,
                 sym_steps=rcfg.sym_steps,
             )
+            assert teacher is not None  # loaded above whenever there are splits
             tpgt = compute_pseudo_gt(
                 teacher,
                 ts,

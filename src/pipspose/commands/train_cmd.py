@@ -370,7 +370,7 @@ def _train_category(
             torch.ones(S, dtype=torch.int64),
             torch.zeros(S, dtype=torch.int64),
         )
-        stage = StudentStage(
+        sstage = StudentStage(
             data,
             cfg.student_field(),
             strategy=strategy,
@@ -387,7 +387,7 @@ def _train_category(
             rgb=cfg.rgb,
         )
         if strategy in PIPS_STRATEGIES and (
-            _finished_stage(cat_dir, stage, cfg.student.max_steps) is None
+            _finished_stage(cat_dir, sstage, cfg.student.max_steps) is None
         ):
             sname = "sampler_no_c" if strategy == "pips_s_no_c" else "sampler"
             sck = cat_dir / sname / "checkpoint.pt"
@@ -407,17 +407,17 @@ def _train_category(
                     f"run `{make}` first",
                 )
             t2 = time.perf_counter()
-            stage.pips = build_pips_cache(sck, data, strategy)
+            sstage.pips = build_pips_cache(sck, data, strategy)
             record(
                 {
                     "category": category,
                     "stage": f"pips_cache_{strategy}",
                     "wall_s": time.perf_counter() - t2,
-                    "points_per_object": float(stage.pips.count.float().mean()),
-                    "fallbacks": int((stage.pips.source > 0).sum()),
+                    "points_per_object": float(sstage.pips.count.float().mean()),
+                    "fallbacks": int((sstage.pips.source > 0).sum()),
                 }
             )
-        run(stage, cfg.student)
+        run(sstage, cfg.student)
 
 
 def _pseudo_gt(

@@ -173,7 +173,8 @@ class FieldConfig:
                 f"unknown FieldConfig keys {unknown}; expected a subset of {sorted(names)}"
             )
         tuples = {"channels", "prop_channels", "head_hidden"}
-        return cls(**{k: tuple(v) if k in tuples else v for k, v in d.items()})
+        kwargs: dict[str, Any] = {k: tuple(v) if k in tuples else v for k, v in d.items()}
+        return cls(**kwargs)
 
 
 def _one_of(name: str, value: str, allowed: tuple[str, ...]) -> None:

@@ -451,7 +451,7 @@ def evaluate(
 
     run, data = Path(run), Path(data)
     cats = _trained_categories(run, student_name)
-    ovr = {k: overrides[k] for k in sorted(overrides or {})}
+    ovr = dict(sorted((overrides or {}).items()))
     key = student_eval_key(run, data, student_name, cats,
                            splits=sorted(splits) if splits else None, overrides=ovr)  # fmt: skip
     tag = ""

@@ -312,15 +312,15 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
     ]
     try:
         reuse = [_sampler_reuse(ctx, seed) for seed in ctx.seeds]
-        ins, cat = [r["ins"] for r in reuse], [r["cat"] for r in reuse]
+        ins, cat_ar = [r["ins"] for r in reuse], [r["cat"] for r in reuse]
         rows.append({"part": "(b) instance", "method": "PIPS_INS (own sampler)", "AR": ins})
-        rows.append({"part": "(b) instance", "method": "PIPS_CAT (category sampler)", "AR": cat})
-        diff = mean_std(cat)[0] - mean_std(ins)[0]
+        rows.append({"part": "(b) instance", "method": "PIPS_CAT (category sampler)", "AR": cat_ar})
+        diff = mean_std(cat_ar)[0] - mean_std(ins)[0]
         parts.append(f"(b) the category sampler reused at instance level is comparable "
-                     f"(AR {mean_std(cat)[0]:.3f} vs {mean_std(ins)[0]:.3f}, {diff:+.3f}; "
+                     f"(AR {mean_std(cat_ar)[0]:.3f} vs {mean_std(ins)[0]:.3f}, {diff:+.3f}; "
                      f"comparable = within 0.05): "
                      + ("inconclusive (both AR ~ 0: the students are not trained enough)"
-                        if max(mean_std(cat)[0], mean_std(ins)[0]) <= 0.01 else
+                        if max(mean_std(cat_ar)[0], mean_std(ins)[0]) <= 0.01 else
                         "reproduces" if abs(diff) <= 0.05 else
                         "does not reproduce at this scale"))  # fmt: skip
     except Exception as err:  # noqa: BLE001 - part (b) is reported, not fatal

@@ -228,7 +228,7 @@ def save_figure(ctx: ExperimentContext, fig: Any, stem: str) -> Path:
 def seed_mean(row: dict[str, Any], key: str) -> float:
     """Mean over seeds of one cell of a :func:`metric_row` row."""
     v = row.get(key)
-    return mean_std(v if isinstance(v, list | tuple) else [v])[0]
+    return mean_std(v if isinstance(v, list | tuple) else [float("nan") if v is None else v])[0]
 
 
 #: :func:`difference_verdict`'s word for a favourable difference on a single seed.

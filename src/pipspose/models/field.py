@@ -31,7 +31,7 @@ the propagation's distance epsilon (and so does the target: ``s`` absorbs the sc
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
 from torch import nn
@@ -153,7 +153,7 @@ class SO3Encoder(nn.Module):
     def __init__(self, cfg: FieldConfig) -> None:
         super().__init__()
         c0, c1, c2, c3, c4 = cfg.channels
-        kw = dict(
+        kw: dict[str, Any] = dict(
             num_support=cfg.num_support,
             group=cfg.group,
             selection=cfg.selection,

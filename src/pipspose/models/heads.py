@@ -154,7 +154,9 @@ class FieldHeads(nn.Module):
             with torch.no_grad():
                 # Start at the identity quaternion: its norm is far from 0, where the
                 # quaternion -> matrix map (and its gradient) is undefined.
-                self.unc.bias[3:] = torch.tensor([1.0, 0.0, 0.0, 0.0])
+                bias = self.unc.bias
+                assert bias is not None  # Conv1d(bias=True)
+                bias[3:] = torch.tensor([1.0, 0.0, 0.0, 0.0])
 
     def forward(self, x: torch.Tensor) -> FieldOutput:
         """Heads at ``Q`` queries.

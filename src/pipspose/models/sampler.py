@@ -181,7 +181,8 @@ class SamplerConfig:
         if unknown:
             raise InputError(f"unknown SamplerConfig keys {unknown}; expected {sorted(names)}")
         tuples = {"channels", "unet_channels"}
-        return cls(**{k: tuple(v) if k in tuples else v for k, v in d.items()})
+        kwargs: dict[str, Any] = {k: tuple(v) if k in tuples else v for k, v in d.items()}
+        return cls(**kwargs)
 
 
 #: Named presets: ``tiny`` (CPU minutes, tests), ``cpu`` (a laptop), ``paper`` (the

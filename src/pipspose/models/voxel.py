@@ -33,7 +33,7 @@ __all__ = [
 class VoxelIndex(NamedTuple):
     """Result of :func:`point_to_voxel`."""
 
-    index: torch.Tensor
+    index: torch.Tensor  # type: ignore[assignment]  # a NamedTuple field shadowing tuple.index
     """``(B, N)`` long flat voxel index in ``[0, h^3)`` (clamped for outside points)."""
     inside: torch.Tensor
     """``(B, N)`` bool, the point lies inside the grid."""

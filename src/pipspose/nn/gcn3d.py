@@ -50,7 +50,7 @@ class PoolOutput(NamedTuple):
     """``(B, M, 3)`` the kept points."""
     features: torch.Tensor
     """``(B, C, M)`` their pooled features."""
-    index: torch.Tensor
+    index: torch.Tensor  # type: ignore[assignment]  # a NamedTuple field shadowing tuple.index
     """``(B, M)`` long, indices of the kept points in the finer level."""
 
 

@@ -41,7 +41,7 @@ DIST_EPS = 1e-8
 class Interpolation(NamedTuple):
     """Which encoder points a query averages, and with what weights."""
 
-    index: torch.Tensor
+    index: torch.Tensor  # type: ignore[assignment]  # a NamedTuple field shadowing tuple.index
     """``(B, Q, k)`` long, nearest first."""
     weight: torch.Tensor
     """``(B, Q, k)``, non-negative, summing to 1 over ``k``."""

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import importlib
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import torch
 import torch.nn.functional as F
@@ -114,7 +114,7 @@ def dinov2_feature_map(model: nn.Module, image: torch.Tensor) -> torch.Tensor:
         size and ``C`` the hidden size.
     """
     _check_image(image)
-    p = int(model.config.patch_size)
+    p = int(cast(Any, model).config.patch_size)
     B, _, H, W = image.shape
     h, w = max(1, round(H / p)), max(1, round(W / p))
     mean = torch.tensor(IMAGENET_MEAN, dtype=image.dtype, device=image.device)
@@ -231,7 +231,7 @@ class RGBPointFeatures(nn.Module):
         super().__init__()
         self.backbone = backbone
         self.freeze = freeze
-        hidden = int(backbone.config.hidden_size)
+        hidden = int(cast(Any, backbone).config.hidden_size)
         self.proj: nn.Module = nn.Identity() if out_dim is None else nn.Linear(hidden, out_dim)
         self.out_channels = hidden if out_dim is None else int(out_dim)
         if freeze:

@@ -290,6 +290,7 @@ class PoseEstimator(nn.Module):
         self.sampler = sampler
         self.config = config
         self.calibration: dict[str, Any] | None = None
+        self.category: str | None = None  # the run folder's label, set by from_run
 
     @classmethod
     def from_run(
@@ -411,6 +412,7 @@ class PoseEstimator(nn.Module):
         qgen = torch.Generator().manual_seed(cfg.seed + 7919)
         t0 = time.perf_counter()
         if cfg.queries in PIPS_QUERIES:
+            assert self.sampler is not None  # __init__ refuses PIPS queries without one
             sel = select_queries(
                 points, self.sampler(points, grid_centre, grid_side), cfg.queries == "pips"
             )

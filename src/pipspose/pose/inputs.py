@@ -480,6 +480,7 @@ def load_frame(
     else:
         raw = np.asarray(depth)
     values = read_mask(mask) if isinstance(mask, (str, Path)) else np.asarray(mask)
+    Kn: Any  # checked by check_intrinsics_plausible below
     if isinstance(K, (str, Path)):
         Kn = read_camera(K)
     elif isinstance(K, dict):

@@ -91,7 +91,7 @@ def mahalanobis_sq(err: torch.Tensor, cov6: torch.Tensor) -> torch.Tensor:
 class Calibration(NamedTuple):
     """Coverage of the pose covariance on a set of estimates with known truth."""
 
-    count: int
+    count: int  # type: ignore[assignment]  # a NamedTuple field shadowing tuple.count
     coverage_1sigma: float
     coverage_2sigma: float
     nominal_1sigma: float

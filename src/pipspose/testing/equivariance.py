@@ -175,8 +175,8 @@ def equivariance_report(
         outs = run(moved)
         for oi, (o, r, k) in enumerate(zip(outs, ref, kinds)):
             expected = _transform(r, k, R, t)
-            a, m, x = _entry_errors(o - expected, expected, k)
-            max_abs[gi, oi], rel_mean[gi, oi], rel_max[gi, oi] = a, m, x
+            a, m, mx = _entry_errors(o - expected, expected, k)
+            max_abs[gi, oi], rel_mean[gi, oi], rel_max[gi, oi] = a, m, mx
     return EquivarianceReport(max_abs, rel_mean, rel_max)
 
 

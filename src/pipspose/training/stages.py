@@ -86,7 +86,7 @@ class PipsQueryCache(NamedTuple):
     """
 
     points: torch.Tensor
-    count: torch.Tensor
+    count: torch.Tensor  # type: ignore[assignment]  # a NamedTuple field shadowing tuple.count
     source: torch.Tensor
 
     @staticmethod
@@ -180,7 +180,8 @@ def field_loss(
     if uncertainty == "none":
         loss = mse
     elif uncertainty == "anisotropic":
-        eps = model.module.cfg.sigma_eps if hasattr(model, "module") else model.cfg.sigma_eps
+        core: Any = getattr(model, "module", model)  # DDP wraps the field in .module
+        eps = float(core.cfg.sigma_eps)
         scales = covariance_factors(out.scale_raw, out.quat, eps).scales
         loss = anisotropic_kl_loss(
             out.coords, tgt, scales, out.quat, prior_std

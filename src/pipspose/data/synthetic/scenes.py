@@ -244,12 +244,13 @@ def sample_camera(
     else:
         dist = uniform(generator, 1.4, 1.9)
     jitter = np.array([uniform(generator, -1, 1) for _ in range(3)]) * 0.04 * dist
+    tgt = centre + jitter
     return Camera(
         elevation_deg=uniform_union(generator, spec.elevation_deg),
         azimuth_deg=uniform(generator, 0.0, 360.0),
         roll_deg=uniform_union(generator, spec.roll_deg),
         distance=dist,
-        target=tuple(float(v) for v in centre + jitter),
+        target=(float(tgt[0]), float(tgt[1]), float(tgt[2])),
     )
 
 

@@ -162,12 +162,17 @@ def models_info(table: Sequence[Instance]) -> dict[int, bop_io.ModelInfo]:
         v = instance_mesh(inst).vertices * (1000.0 * inst.size_m)
         hull = trimesh.convex.convex_hull(v).vertices
         diameter = float(np.max(np.linalg.norm(hull[:, None] - hull[None], axis=-1)))
-        sym = ()
+        sym: tuple[bop_io.ContinuousSymmetry, ...] = ()
         if inst.category in shapes.SYMMETRIC_ABOUT_Y:  # revolved about y through the origin
             sym = (bop_io.ContinuousSymmetry(np.array([0.0, 1.0, 0.0]), np.zeros(3)),)
         lo, hi = v.min(axis=0), v.max(axis=0)
         out[inst.obj_id] = bop_io.ModelInfo(diameter, lo, hi - lo, symmetries_continuous=sym)
     return out
+
+
+def _gt_info_fields(g: dict[str, Any]) -> dict[str, Any]:
+    """A frame's ``gt_info`` entry as ``GtInfo`` keyword arguments (boxes as arrays)."""
+    return {k: np.array(v) if k.startswith("bbox") else v for k, v in g.items()}
 
 
 def _scene_files(d: Path, frames: list[dict[str, Any]]) -> None:
@@ -179,11 +184,7 @@ def _scene_files(d: Path, frames: list[dict[str, Any]]) -> None:
         for f in frames
     }
     infos = {
-        f["im_id"]: [
-            bop_io.GtInfo(**{k: np.array(v) if k.startswith("bbox") else v for k, v in g.items()})
-            for g in f["gt_info"]
-        ]
-        for f in frames
+        f["im_id"]: [bop_io.GtInfo(**_gt_info_fields(g)) for g in f["gt_info"]] for f in frames
     }
     bop_io.write_scene_camera(d / "scene_camera.json", cams)
     bop_io.write_scene_gt(d / "scene_gt.json", gts)
