@@ -149,7 +149,7 @@ def test_sparsity_converges_to_rho_on_fixed_features() -> None:
     cand = torch.rand(4, 512) < 0.6
     opt = torch.optim.Adam(gate.parameters(), lr=0.05)
     g = torch.Generator().manual_seed(0)
-    ratio = lambda hard: float(((hard * cand).sum(-1) / cand.sum(-1)).mean())  # noqa: E731
+    ratio = lambda hard: float(((hard.detach() * cand).sum(-1) / cand.sum(-1)).mean())  # noqa: E731
     hard, _ = straight_through_gate(gate(feats)[:, 0], g)
     start = ratio(hard)
     for _ in range(60):
