@@ -53,6 +53,9 @@ def test_cli_train_all_end_to_end(
     pgt = load_pseudo_gt(run / "mug" / "pseudo_gt.pt")
     assert 0.0 <= pgt.meta["query_positive_fraction"] <= 1.0
     summary = json.loads((run / "train_summary.json").read_text())
+    env = summary[-1]["env"]  # what bit-reproducibility depends on besides config and seed
+    assert env["threads"] == torch.get_num_threads() and env["torch"] == torch.__version__
+    assert (env["world_size"], env["device"]) == (1, "cpu")
     assert {r["stage"] for r in summary[-1]["rows"]} >= {
         "teacher",
         "pseudo_gt",

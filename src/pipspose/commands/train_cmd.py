@@ -30,7 +30,7 @@ from typing import Any
 import torch
 
 from pipspose.commands.run_folder import check_run_config
-from pipspose.commands.train_summary import append_summary
+from pipspose.commands.train_summary import append_summary, training_env
 from pipspose.configs.run_presets import RUN_PRESETS, RunConfig, run_preset
 from pipspose.errors import DataFormatError, InputError, PipsposeError
 from pipspose.nn.colour import RGB_INPUTS
@@ -520,7 +520,8 @@ def run_training(
     if info.is_main:
         atomic_write_json(rc_path, cfg.to_dict())
     rows: list[dict[str, Any]] = []
-    entry = {"what": what, "call": uuid.uuid4().hex, "rows": rows}
+    env = training_env(info.world_size, info.device)
+    entry = {"what": what, "call": uuid.uuid4().hex, "env": env, "rows": rows}
 
     def record(row: dict[str, Any]) -> None:
         # The summary is rewritten after every stage, so an interrupted call keeps the

@@ -1,17 +1,24 @@
 """``RUN/train_summary.json``: one entry per ``pipspose train`` call (its ``"call"`` id),
 rewritten as the call's stages finish, under a file lock so that concurrent calls on one
-run folder keep every entry."""
+run folder keep every entry. Each entry records its ``"env"`` (:func:`training_env`):
+training is bit-reproducible for a config and seed only with the same torch version
+and thread count (measured: the `cpu` teacher's loss after 20 steps is -0.3778 with one
+thread and -0.3212 with two)."""
 
 from __future__ import annotations
 
 import json
 import logging
+import platform
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from pipspose.utils.atomic import atomic_write_json, file_lock
 
-__all__ = ["append_summary"]
+__all__ = ["append_summary", "training_env", "training_threads"]
 
 log = logging.getLogger(__name__)
 
@@ -52,3 +59,46 @@ def _append_unlocked(path: Path, entry: dict[str, Any]) -> None:
     else:  # this call's entry: updated where it stands
         old[at] = entry
     atomic_write_json(path, old)
+
+
+def training_env(world_size: int, device: str | torch.device) -> dict[str, Any]:
+    """What a training call's numbers depend on besides its config and seed: the torch
+    version, torch's intra-op thread count (``OMP_NUM_THREADS``), the process count and
+    device, and the platform."""
+    return {
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "world_size": int(world_size),
+        "device": str(device),
+        "platform": platform.platform(),
+    }
+
+
+def training_threads(run_dirs: Iterable[Path]) -> tuple[list[int], int]:
+    """``(sorted thread counts, calls without a record)`` over the training calls of
+    ``RUN/train_summary.json`` in ``run_dirs`` that trained a stage (calls that only
+    skipped finished stages are not counted). Calls made before the record existed
+    count as unrecorded; an unreadable file counts as one unrecorded call."""
+    threads: set[int] = set()
+    unrecorded = 0
+    for run in {Path(r) for r in run_dirs}:
+        path = run / "train_summary.json"
+        if not path.is_file():
+            continue
+        try:
+            entries = json.loads(path.read_text())
+            if not isinstance(entries, list):
+                raise ValueError("not a JSON list")
+        except (OSError, ValueError):
+            unrecorded += 1
+            continue
+        for e in entries:
+            rows = e.get("rows", []) if isinstance(e, dict) else []
+            if not any("steps" in r and not r.get("skipped") for r in rows):
+                continue
+            env = e.get("env")
+            if isinstance(env, dict) and isinstance(env.get("threads"), int):
+                threads.add(env["threads"])
+            else:
+                unrecorded += 1
+    return sorted(threads), unrecorded

@@ -118,6 +118,9 @@ class ExperimentContext:
     test_frames: int | None = None
     """Frames in every test split instead of the data preset's (``--test-frames``)."""
     started: float = field(default_factory=time.perf_counter)
+    runs: set[Path] = field(default_factory=set, compare=False)
+    """Run folders :func:`train_variant` trained or reused for this page (their training
+    thread counts go into the page header)."""
 
     def __post_init__(self) -> None:
         if self.preset not in RUN_PRESETS:
@@ -334,6 +337,7 @@ def train_variant(
     log.info("experiment %s: training %s (seed %d) into %s", ctx.name, label, seed, run_dir)
     _retire_if_stale(run_dir, cfg)
     run_training(cfg, "all", run_dir, ctx.device, ctx.progress)
+    ctx.runs.add(run_dir)
     name = student_stage_name(cfg)
     return run_dir, name, stage_wall_s(run_dir, name)
 

@@ -163,6 +163,7 @@ def write_tables(
         + (f"; every stage capped at {ctx.max_steps} steps" if ctx.max_steps else "")
         + (f"; {ctx.test_frames} frames in every test split" if ctx.test_frames else ""),
         f"- machine: {machine_string()}",
+        *_threads_line(ctx),
         f"- wall time: {wall:.0f} s (including reused training)",
         f"- **verdict**: {verdict}",
         "",
@@ -199,6 +200,22 @@ def write_tables(
         ctx.name, md_path, csv_path, list(figures), wall, list(ctx.seeds), ctx.preset,
         machine_string(), verdict,
     )  # fmt: skip
+
+
+def _threads_line(ctx: ExperimentContext) -> list[str]:
+    """The header line on the training calls' torch thread counts (none without runs):
+    a run is bit-reproducible only with the same count."""
+    from pipspose.commands.train_summary import training_threads
+
+    if not ctx.runs:
+        return []
+    threads, unrecorded = training_threads(ctx.runs)
+    got = ", ".join(map(str, threads)) if threads else "not recorded"
+    if len(threads) > 1:
+        got += " (mixed: the seeds are not reproducible run by run)"
+    if threads and unrecorded:
+        got += f"; not recorded for {unrecorded} training call(s) made before the record"
+    return [f"- training threads (torch intra-op): {got}"]
 
 
 def new_figure(**kw: Any) -> Any:
