@@ -19,12 +19,13 @@ One JSON object per line and (preset, stage)::
 
     {"preset", "stage", "batch", "queries", "steps", "step_median_s", "steps_per_s",
      "objects_per_s", "cpu_s_per_step", "cpu_steps_per_s", "cpu_objects_per_s",
-     "threads", "load_avg_1min"}
+     "device", "threads", "load_avg_1min"}
 
 ``steps_per_s`` is ``1 / step_median_s`` (wall clock); ``cpu_s_per_step`` the mean
 process CPU time per measured step (all threads) and ``cpu_*_per_s`` its inverse: with
 one thread, the throughput of one uncontended core, the figure that survives a shared
-box. The one-off stages (``pseudo_gt``, ``pips_cache``) report ``wall_s``, ``cpu_s``
+box. ``--device cuda`` runs the stages on the GPU, each step timed after a
+``torch.cuda.synchronize``. The one-off stages (``pseudo_gt``, ``pips_cache``) report ``wall_s``, ``cpu_s``
 and ``objects_per_s`` instead.
 """
 
@@ -46,26 +47,38 @@ import torch
 from pipspose.commands.train_cmd import build_pips_cache
 from pipspose.configs.run_presets import RunConfig, run_preset
 from pipspose.training.data import TrainingSet, load_training_set
+from pipspose.training.distributed import DistInfo
 from pipspose.training.pseudo_gt import compute_pseudo_gt
 from pipspose.training.sampler_stage import SamplerStage
 from pipspose.training.stages import StudentStage, TeacherStage
 from pipspose.training.trainer import TrainerConfig, train
 
+CPU = torch.device("cpu")
+
 
 class _Clock:
-    """Wall and CPU time at every trainer callback."""
+    """Wall and CPU time at every trainer callback (after the device's queued work)."""
 
-    def __init__(self) -> None:
+    def __init__(self, device: torch.device) -> None:
+        self.device = device
         self.marks: list[tuple[float, float]] = []
 
     def __call__(self, step: int, values: dict[str, float]) -> None:
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
         self.marks.append((time.perf_counter(), time.process_time()))
 
 
 def _train_timed(
-    stage: Any, out: Path, warmup: int, steps: int, batch: int, queries: int
+    stage: Any,
+    out: Path,
+    warmup: int,
+    steps: int,
+    batch: int,
+    queries: int,
+    device: torch.device = CPU,
 ) -> tuple[dict[str, Any], Any]:
-    clock = _Clock()
+    clock = _Clock(device)
     tcfg = TrainerConfig(
         max_steps=warmup + steps,
         log_every=1,
@@ -73,7 +86,7 @@ def _train_timed(
         progress=False,
         tensorboard=False,
     )
-    res = train(stage, tcfg, out, on_step=clock)
+    res = train(stage, tcfg, out, DistInfo(device=device), on_step=clock)
     # marks[i] is the end of step i + 1, so the timed steps run from marks[warmup - 1].
     marks = clock.marks[warmup - 1 :]
     walls = [b[0] - a[0] for a, b in zip(marks[:-1], marks[1:])]
@@ -107,9 +120,10 @@ def preset_rows(
     warmup: int,
     steps: int,
     student_queries: list[int] | None = None,
+    device: torch.device = CPU,
 ) -> list[dict[str, Any]]:
-    """Time every stage of ``cfg`` on ``data`` (training artefacts go to ``out``); the
-    student once per entry of ``student_queries`` (default: the preset's)."""
+    """Time every stage of ``cfg`` on ``data`` (training artefacts go to ``out``) on
+    ``device``; the student once per entry of ``student_queries`` (default: the preset's)."""
     rows = []
     # As `pipspose train all` does (the field `rotation_augment` is newer than some runs).
     augment = bool(getattr(cfg, "rotation_augment", False))
@@ -120,8 +134,11 @@ def preset_rows(
         num_queries=cfg.teacher_queries,
         prior_std=cfg.prior_std,
         rotation_augment=augment,
+        device=device,
     )
-    row, res = _train_timed(teacher, out, warmup, steps, cfg.batch_size, cfg.teacher_queries)
+    row, res = _train_timed(
+        teacher, out, warmup, steps, cfg.batch_size, cfg.teacher_queries, device
+    )
     rows.append(row)
     gen = torch.Generator().manual_seed(cfg.seed + 1)
     pgt, wall, cpu = _timed(
@@ -139,7 +156,7 @@ def preset_rows(
         }
     )
     sampler = SamplerStage(cfg.sampler, data, pgt, batch_size=cfg.sampler_batch, warmup_steps=0)
-    row, _ = _train_timed(sampler, out, warmup, steps, cfg.sampler_batch, 0)
+    row, _ = _train_timed(sampler, out, warmup, steps, cfg.sampler_batch, 0, device)
     rows.append(row)
     strategy = cfg.student_strategy
     pips, wall, cpu = _timed(
@@ -166,9 +183,10 @@ def preset_rows(
             noise=cfg.noise,
             rotation_augment=augment or cfg.student_backbone == "gcn3d",
             pips=pips,
+            device=device,
         )
         where = out if student_queries is None else out / f"student_q{q}"
-        row, _ = _train_timed(student, where, warmup, steps, cfg.batch_size, q)
+        row, _ = _train_timed(student, where, warmup, steps, cfg.batch_size, q, device)
         rows.append(row)
     return rows
 
@@ -184,6 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=1, help="torch threads (1: stable timings)")
     ap.add_argument("--out", default=None, help="scratch folder (default: a temporary one)")
     ap.add_argument("--json", action="store_true", help="one JSON object per line")
+    ap.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N (timed after a sync)")
     ap.add_argument("--student-queries", default=None,
                     help="comma list of student query counts to time (default: the preset's)")  # fmt: skip
     args = ap.parse_args(argv)
@@ -198,6 +217,12 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--student-queries {args.student_queries!r}: expected a comma list of ints")
     if queries and min(queries) < 1:
         ap.error(f"--student-queries {args.student_queries!r}: every count must be >= 1")
+    try:
+        device = torch.device(args.device)
+    except RuntimeError:
+        ap.error(f"--device {args.device!r}: expected cpu, cuda or cuda:N")
+    if device.type == "cuda" and not torch.cuda.is_available():
+        ap.error(f"--device {args.device}: torch sees no CUDA device here")
     if not Path(args.data).is_dir():
         ap.error(f"--data {args.data}: no such folder (make it with `pipspose data synth`)")
     torch.set_num_threads(args.threads)
@@ -213,10 +238,11 @@ def main(argv: list[str] | None = None) -> int:
             data = full.index(torch.arange(min(args.objects, len(full))))
             out = scratch / preset
             out.mkdir(parents=True, exist_ok=True)
-            for row in preset_rows(cfg, data, out, args.warmup, args.steps, queries):
+            for row in preset_rows(cfg, data, out, args.warmup, args.steps, queries, device):
                 row = {
                     "preset": preset,
                     **row,
+                    "device": str(device),
                     "threads": torch.get_num_threads(),
                     "load_avg_1min": round(os.getloadavg()[0], 2),
                 }

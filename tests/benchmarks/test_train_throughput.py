@@ -23,7 +23,7 @@ def test_train_throughput_tiny(tmp_path: Path, capsys: pytest.CaptureFixture) ->
     rows = [json.loads(ln) for ln in capsys.readouterr().out.splitlines() if ln.strip()]
     assert [r["stage"] for r in rows] == STAGES
     for r in rows:
-        assert r["preset"] == "tiny" and r["threads"] == 1
+        assert r["preset"] == "tiny" and r["threads"] == 1 and r["device"] == "cpu"
         if r["stage"] in ("teacher", "sampler", "student"):
             assert r["steps"] == 1 and r["steps_per_s"] > 0 and r["cpu_s_per_step"] > 0
             assert r["objects_per_s"] == pytest.approx(r["batch"] * r["steps_per_s"])
@@ -63,3 +63,12 @@ def test_train_throughput_needs_data(tmp_path: Path) -> None:
     mod = load_script("train_throughput")
     with pytest.raises(SystemExit):
         mod.main(["--data", str(tmp_path / "missing")])
+
+
+def test_train_throughput_refuses_a_device_it_cannot_use(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    mod = load_script("train_throughput")
+    with pytest.raises(SystemExit):
+        mod.main(["--data", str(tmp_path), "--device", "gpu0"])
+    assert "--device 'gpu0': expected cpu, cuda or cuda:N" in capsys.readouterr().err

@@ -81,6 +81,19 @@ def test_ransac_same_seed_same_result(generator):
         assert torch.equal(x, y)
 
 
+@pytest.mark.gpu
+def test_ransac_cpu_generator_same_hypotheses_on_the_device(generator, device):
+    """Points on the GPU, the samples drawn on a CPU generator: the CPU's inliers and a
+    pose equal to float rounding (``pytest -m gpu --device cuda``)."""
+    T, src, dst, _ = _problem(400, 0.6, generator)
+    a = ransac_similarity(src, dst, torch.Generator().manual_seed(7), iters=64)
+    b = ransac_similarity(src.to(device), dst.to(device), torch.Generator().manual_seed(7),
+                          iters=64)  # fmt: skip
+    assert b.inliers.device.type == device.type
+    assert torch.equal(a.inliers, b.inliers.cpu())
+    assert geodesic_angle(a.transform.R, b.transform.R.cpu()).item() < 1e-6
+
+
 def test_ransac_weights_exclude_and_weight_points(generator):
     T, src, dst, is_out = _problem(200, 0.5, generator)
     w = (~is_out).to(F64)

@@ -65,7 +65,9 @@ def ransac_similarity(
     weight; collinear or coincident samples (the tolerance of
     :mod:`pipspose.geometry.similarity`) are skipped. The best hypothesis has the most
     inliers (residual ``< inlier_threshold``); ties go to the smaller sum of inlier
-    residuals. Deterministic for a given ``generator`` state.
+    residuals. Deterministic for a given ``generator`` state; the samples are drawn on
+    the generator's device, so a CPU generator gives the same hypotheses for points on
+    any device.
 
     Args:
         src: ``(N, 3)`` source points (canonical coordinates).
@@ -118,8 +120,11 @@ def ransac_similarity(
             f"RANSAC needs >= 3 points with positive weight, got {n_cand} of {src.shape[0]}"
         )
 
-    probs = candidate.to(src.dtype).expand(iters, -1)
+    # The minimal samples are drawn on the generator's device and moved to the points':
+    # a CPU generator gives the same hypotheses whether the points are on a CPU or a GPU.
+    probs = candidate.to(generator.device, src.dtype).expand(iters, -1)
     idx = torch.multinomial(probs, 3, replacement=False, generator=generator)  # (iters, 3)
+    idx = idx.to(src.device)
     ones = torch.ones(iters, 3, dtype=src.dtype, device=src.device)
     fit = _umeyama_batched(src[idx], dst[idx], ones, with_scale)
     valid = ~(fit.src_degenerate | fit.cross_degenerate)

@@ -435,7 +435,8 @@ class PoseEstimator(nn.Module):
         out = self.field(points, sel.queries, rgb_feats)
         t2 = time.perf_counter()
         if generator is None:
-            gens = [torch.Generator(points.device).manual_seed(cfg.seed) for _ in range(B)]
+            # CPU generators: the same RANSAC samples on every device (geometry.ransac).
+            gens = [torch.Generator().manual_seed(cfg.seed) for _ in range(B)]
         else:
             gens = [generator] * B
         fit = fit_similarities(

@@ -71,7 +71,8 @@ def fit_similarities(
         valid: ``(B, Q)`` bool, ``False`` for padding; at least 3 ``True`` per row.
         cov: ``(B, Q, 3, 3)`` covariance of each coordinate (canonical frame), or
             ``None`` (isotropic from the residuals, see the module docstring).
-        generators: ``B`` generators, one per object's RANSAC (on ``coords``' device).
+        generators: ``B`` generators, one per object's RANSAC (a CPU generator draws
+            the same samples whatever ``coords``' device).
         object_scale: expected object diagonal ``s`` in metres (category mean or the
             model's diagonal); sets the RANSAC threshold, and ``s`` if ``fixed_scale``.
         fixed_scale: instance level: ``s = object_scale``, not fitted.
