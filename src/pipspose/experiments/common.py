@@ -173,7 +173,8 @@ def ensure_data(ctx: ExperimentContext, fmt: str = "nocs", seed: int = 0) -> Pat
     # Generate when missing, or when the folder's test splits are not the ones asked
     # (generate_dataset grows them in place, or refuses to shrink them with the reason).
     if not info.is_file() or _test_frames_of(out) != preset.test_frames():
-        workers = max(1, min(2, os.cpu_count() or 1))
+        # Rendering is per-frame parallel and the bytes do not depend on the worker count.
+        workers = max(1, min(8, os.cpu_count() or 1))
         generate_dataset(
             out, preset, fmt=fmt, seed=seed, workers=workers, progress=ctx.progress,
         )  # fmt: skip
