@@ -17,6 +17,7 @@ import argparse
 from pathlib import Path
 
 from pipspose.errors import InputError
+from pipspose.utils.device import device_arg
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -43,7 +44,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--category", nargs="+", default=None, help="categories (default: all trained)")
     p.add_argument("--student", default="student", metavar="NAME", help="field folder")
-    p.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1)")
+    p.add_argument(
+        "--device", default="cpu", type=device_arg, help="torch device (cpu, cuda, cuda:1)"
+    )
     p.add_argument("--batch-size", type=int, default=8, help="objects per estimator call")
     p.add_argument("--seed", type=int, default=0, help="point subsampling seed")
     p.add_argument(

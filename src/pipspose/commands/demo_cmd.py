@@ -29,6 +29,7 @@ from typing import Any
 from pipspose.configs.run_presets import RUN_PRESETS
 from pipspose.errors import InputError
 from pipspose.utils.atomic import atomic_write_json
+from pipspose.utils.device import device_arg
 
 __all__ = ["DemoConfig", "add_parser", "run_demo"]
 
@@ -91,7 +92,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preset", default="tiny", choices=sorted(RUN_PRESETS), help="run preset")
     p.add_argument("--max-steps", type=int, default=None, help="cap every stage (smoke test)")
     p.add_argument("--workers", type=int, default=2, help="data generation processes")
-    p.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N")
+    p.add_argument("--device", default="cpu", type=device_arg, help="cpu | cuda | cuda:N")
     p.add_argument("--no-report", action="store_true", help="skip the HTML report")
     p.add_argument("--frames", type=int, default=6, help="overlays in the report gallery")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")

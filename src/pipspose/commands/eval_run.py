@@ -41,6 +41,7 @@ from pipspose.evaluation.summary import summarize_errors
 from pipspose.pose.calibration import crossfit_coverage
 from pipspose.pose.estimator import PoseEstimator
 from pipspose.pose.uncertainty import coverage, mahalanobis_sq, pose_error_vector
+from pipspose.utils.device import device_arg
 
 __all__ = ["ObjectResult", "estimate_samples", "find_categories", "summarize_results"]
 
@@ -569,7 +570,9 @@ def add_common(p: argparse.ArgumentParser, required: bool) -> None:
     )
     p.add_argument("--data", required=required, default=None, metavar="DIR", help="dataset folder")
     p.add_argument("--category", nargs="+", default=None, help="categories (default: all trained)")
-    p.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1)")
+    p.add_argument(
+        "--device", default="cpu", type=device_arg, help="torch device (cpu, cuda, cuda:1)"
+    )
     p.add_argument("--batch-size", type=int, default=8, help="objects per estimator call")
     p.add_argument("--seed", type=int, default=0, help="point subsampling seed")
     p.add_argument("--ransac-iters", type=int, default=0, help="override RANSAC hypotheses")

@@ -10,6 +10,7 @@ from pathlib import Path
 from pipspose.configs.run_presets import RUN_PRESETS
 from pipspose.errors import InputError
 from pipspose.experiments.registry import EXPERIMENTS, experiment_names
+from pipspose.utils.device import device_arg
 
 __all__ = ["add_parser"]
 
@@ -36,7 +37,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--work", type=Path, default=None,
         help="data and runs (default ~/.cache/pipspose/experiments/<preset>)",
     )  # fmt: skip
-    p.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N")
+    p.add_argument("--device", default="cpu", type=device_arg, help="cpu | cuda | cuda:N")
     p.add_argument("--max-steps", type=int, default=None, help="cap every training stage")
     p.add_argument("--category", action="append", default=None, help="category (repeatable)")
     p.add_argument("--progress", action="store_true", help="show progress bars")

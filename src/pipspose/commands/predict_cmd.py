@@ -21,6 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 from pipspose.errors import DataFormatError, InputError
+from pipspose.utils.device import device_arg
 
 log = logging.getLogger(__name__)
 
@@ -168,7 +169,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="raw: the stored values are the depth (default); nocs_camera: the NOCS "
         "CAMERA packing 256 G + R in mm (the synthetic benchmark's _depth.png)",
     )
-    p.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1)")
+    p.add_argument(
+        "--device", default="cpu", type=device_arg, help="torch device (cpu, cuda, cuda:1)"
+    )
     p.add_argument(
         "--threads",
         type=int,

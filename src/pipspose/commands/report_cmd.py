@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from pipspose.utils.device import device_arg
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``pipspose report``."""
@@ -37,7 +39,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="HTML file, or a folder for index.html (default: RUN/report/index.html)",
     )
     p.add_argument("--frames", type=int, default=6, metavar="N", help="test frames in the gallery")
-    p.add_argument("--device", default="cpu", help="torch device of the estimator (cpu, cuda)")
+    p.add_argument(
+        "--device", default="cpu", type=device_arg, help="torch device of the estimator (cpu, cuda)"
+    )
     p.set_defaults(func=_report)
 
 

@@ -50,6 +50,7 @@ from pipspose.training.stages import (
     TeacherStage,
 )
 from pipspose.utils.atomic import atomic_write_bytes, atomic_write_json
+from pipspose.utils.device import device_arg
 
 __all__ = [
     "add_parser",
@@ -76,7 +77,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", type=Path, required=True, help="dataset root")
     p.add_argument("--out", type=Path, required=True, help="run folder")
     p.add_argument("--category", action="append", default=None, help="category (repeatable)")
-    p.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N")
+    p.add_argument("--device", default="cpu", type=device_arg, help="cpu | cuda | cuda:N")
     p.add_argument("--max-steps", type=int, default=None, help="cap every stage's steps")
     p.add_argument(
         "--strategy", choices=STRATEGIES, default=None, help="student query strategy (ablation)"

@@ -50,6 +50,7 @@ from pipspose.experiments.report import (
 )
 from pipspose.models.sampler import SamplerConfig
 from pipspose.utils.atomic import atomic_write_json
+from pipspose.utils.device import check_device
 
 __all__ = [
     "SYNTH_PRESET",
@@ -131,6 +132,7 @@ class ExperimentContext:
             from pipspose.data.synthetic.presets import PRESETS
 
             PRESETS[SYNTH_PRESET[self.preset]].with_test_frames(self.test_frames)
+        check_device(self.device)  # before any data is rendered
         self.out_dir, self.work_dir = Path(self.out_dir), Path(self.work_dir)
 
     def wall_s(self) -> float:

@@ -50,6 +50,7 @@ from pipspose.pose.queries import (
     select_queries,
 )
 from pipspose.pose.uncertainty import summarize_covariance
+from pipspose.utils.device import check_device
 
 __all__ = [
     "EstimatorConfig",
@@ -315,6 +316,7 @@ class PoseEstimator(nn.Module):
         ``cov_scale`` unless ``overrides`` has one; a file fitted for another checkpoint
         raises :class:`DataFormatError`.
         """
+        dev = check_device(device)  # a bad name or missing CUDA says so before any load
         if category is None and obj_id is None:
             found = sorted(p.name for p in Path(run).glob("*") if (p / student).is_dir())
             if len(found) != 1:
@@ -335,7 +337,7 @@ class PoseEstimator(nn.Module):
             raise DataFormatError(
                 folder, f"no such category folder in the run (trained: {found or 'none'})"
             )
-        field, sampler, stage = load_run_models(folder, torch.device(device), student)
+        field, sampler, stage = load_run_models(folder, dev, student)
         data = stage["data"]
         strategy = str(stage.get("strategy", "pips_s"))
         queries = {

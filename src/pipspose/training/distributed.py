@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import torch
 import torch.distributed as dist
 
-from pipspose.errors import InputError
+from pipspose.utils.device import check_device
 
 log = logging.getLogger(__name__)
 
@@ -45,10 +45,8 @@ def init_distributed(device: str = "cpu", init_method: str | None = None) -> Dis
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     local = int(os.environ.get("LOCAL_RANK", "0"))
-    dev = torch.device(device)
+    dev = check_device(device)
     if dev.type == "cuda":
-        if not torch.cuda.is_available():
-            raise InputError(f"device {device!r} requested but CUDA is not available")
         if world > 1:
             dev = torch.device("cuda", local)
             torch.cuda.set_device(dev)
