@@ -52,6 +52,7 @@ from pipspose.training.pseudo_gt import compute_pseudo_gt
 from pipspose.training.sampler_stage import SamplerStage
 from pipspose.training.stages import StudentStage, TeacherStage
 from pipspose.training.trainer import TrainerConfig, train
+from pipspose.utils.device import device_arg
 
 CPU = torch.device("cpu")
 
@@ -202,7 +203,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=1, help="torch threads (1: stable timings)")
     ap.add_argument("--out", default=None, help="scratch folder (default: a temporary one)")
     ap.add_argument("--json", action="store_true", help="one JSON object per line")
-    ap.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N (timed after a sync)")
+    ap.add_argument("--device", default="cpu", type=device_arg,
+                    help="cpu | cuda | cuda:N (timed after a sync)")  # fmt: skip
     ap.add_argument("--student-queries", default=None,
                     help="comma list of student query counts to time (default: the preset's)")  # fmt: skip
     args = ap.parse_args(argv)
@@ -217,12 +219,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--student-queries {args.student_queries!r}: expected a comma list of ints")
     if queries and min(queries) < 1:
         ap.error(f"--student-queries {args.student_queries!r}: every count must be >= 1")
-    try:
-        device = torch.device(args.device)
-    except RuntimeError:
-        ap.error(f"--device {args.device!r}: expected cpu, cuda or cuda:N")
-    if device.type == "cuda" and not torch.cuda.is_available():
-        ap.error(f"--device {args.device}: torch sees no CUDA device here")
+    device = torch.device(args.device)
     if not Path(args.data).is_dir():
         ap.error(f"--data {args.data}: no such folder (make it with `pipspose data synth`)")
     torch.set_num_threads(args.threads)

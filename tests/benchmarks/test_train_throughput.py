@@ -71,4 +71,6 @@ def test_train_throughput_refuses_a_device_it_cannot_use(
     mod = load_script("train_throughput")
     with pytest.raises(SystemExit):
         mod.main(["--data", str(tmp_path), "--device", "gpu0"])
-    assert "--device 'gpu0': expected cpu, cuda or cuda:N" in capsys.readouterr().err
+    assert "--device: device 'gpu0' is not a torch device; expected cpu, cuda or cuda:N" in (
+        capsys.readouterr().err
+    )

@@ -13,11 +13,10 @@ import numpy as np
 import pytest
 
 from pipspose.cli import main
+from pipspose.commands.eval_export import bop_estimates, nocs_records
 from pipspose.commands.eval_run import (
     TEST_SPLITS,
     ObjectResult,
-    bop_estimates,
-    nocs_records,
     summarize_results,
     synth_samples,
 )

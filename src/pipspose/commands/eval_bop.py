@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     if args.run is not None or args.data is not None:
         if args.dataset is not None or args.results is not None:
             raise InputError("give either --dataset/--results or --run/--data, not both")
-        from pipspose.commands.eval_run import predict_bop
+        from pipspose.commands.eval_export import predict_bop
 
         args.results = str(predict_bop(args))
         args.dataset = args.data

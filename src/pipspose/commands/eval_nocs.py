@@ -147,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
     if getattr(args, "run", None) is not None or getattr(args, "data", None) is not None:
         if args.results is not None:
             raise InputError("give either RESULTS or --run RUN --data DIR, not both")
-        from pipspose.commands.eval_run import predict_nocs
+        from pipspose.commands.eval_export import predict_nocs
 
         args.results = str(predict_nocs(args))
     if args.results is None:

@@ -33,13 +33,19 @@ def append_summary(path: Path, entry: dict[str, Any]) -> None:
         _append_unlocked(path, entry)
 
 
+def _read_entries(path: Path) -> list[Any]:
+    """The JSON list at ``path``; OSError or ValueError when it is unreadable."""
+    entries = json.loads(path.read_text())
+    if not isinstance(entries, list):
+        raise ValueError("not a JSON list")
+    return entries
+
+
 def _append_unlocked(path: Path, entry: dict[str, Any]) -> None:
     old: list[Any] = []
     if path.is_file():
         try:
-            old = json.loads(path.read_text())
-            if not isinstance(old, list):
-                raise ValueError("not a JSON list")
+            old = _read_entries(path)
         except (OSError, ValueError) as err:
             keep = path.with_name(path.name + ".unreadable")
             path.replace(keep)
@@ -86,9 +92,7 @@ def training_threads(run_dirs: Iterable[Path]) -> tuple[list[int], int]:
         if not path.is_file():
             continue
         try:
-            entries = json.loads(path.read_text())
-            if not isinstance(entries, list):
-                raise ValueError("not a JSON list")
+            entries = _read_entries(path)
         except (OSError, ValueError):
             unrecorded += 1
             continue

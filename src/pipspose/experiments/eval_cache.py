@@ -28,7 +28,7 @@ from pipspose.pose.calibration import CALIBRATION_FILE
 #: Training code is not listed: a change there changes the checkpoints, hence their mtimes.
 ESTIMATION_SOURCES: tuple[str, ...] = (
     "analysis", "data", "evaluation", "geometry", "models", "nn", "pose", "render",
-    "utils", "commands/eval_run.py",
+    "utils", "commands/eval_run.py", "commands/eval_export.py",
 )  # fmt: skip
 
 

@@ -169,7 +169,7 @@ def score_run(
 ) -> dict[str, Any]:
     """BOP19 scores (``BopScores.to_dict``) of the run's per-object students on the
     derived test split, with the estimation time per image."""
-    from pipspose.commands.eval_run import predict_bop
+    from pipspose.commands.eval_export import predict_bop
     from pipspose.evaluation.bop_ar import evaluate_bop19
     from pipspose.evaluation.bop_results import average_time_per_image, read_bop_results
 
@@ -222,7 +222,7 @@ def score_records(
 ) -> dict[str, Any]:
     """BOP19 scores of instance-level ``eval_run.ObjectResult`` records (the learned
     estimator's record format) on the derived test split, targets of ``objects`` only."""
-    from pipspose.commands.eval_run import bop_estimates
+    from pipspose.commands.eval_export import bop_estimates
     from pipspose.data import bop_io
     from pipspose.evaluation.bop_ar import evaluate_bop19
     from pipspose.evaluation.bop_results import average_time_per_image

@@ -143,7 +143,7 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
 
 def run_nocs_map(ctx: ExperimentContext) -> ExperimentResult:
     """``pipspose experiment nocs_map``."""
-    from pipspose.commands.eval_run import nocs_records
+    from pipspose.commands.eval_export import nocs_records
     from pipspose.evaluation.nocs_map import HEADLINE_KEYS, compute_nocs_map
 
     data = ensure_data(ctx, fmt="nocs")
