@@ -56,6 +56,37 @@ def test_eval_synth_writes_every_key(mini_data: Path, random_run: Path, tmp_path
     assert js["failed"] == sum(o["failed"] is not None for o in js["objects"])
 
 
+def test_queries_option_cross_evaluates_a_field(
+    mini_data: Path, random_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--queries`` overrides where the student is queried: dense points (1024, no
+    sampler needed) or the observed points, recorded per category and per object."""
+    import shutil
+
+    no_sampler = tmp_path / "no_sampler"
+    shutil.copytree(random_run, no_sampler)
+    (no_sampler / "mug" / "sampler" / "checkpoint.pt").unlink()
+    for mode, n in (("dense", 1024), ("observed", N_POINTS)):
+        out = tmp_path / f"{mode}.json"
+        assert main(["eval", "synth", "--run", str(no_sampler), "--data", str(mini_data),
+                     "--json-out", str(out), "--ransac-iters", "16",
+                     "--queries", mode]) == 0  # fmt: skip
+        js = json.loads(out.read_text())
+        assert js["queries"] == {"mug": mode}
+        done = [o for o in js["objects"] if o["failed"] is None]  # random weights
+        assert done and {o["query_source"] for o in done} == {mode}
+        assert all(0 < o["num_queries"] <= n for o in done)
+        assert max(o["num_queries"] for o in done) > n // 2
+    # The default for a PIPS student still needs its sampler, and says so.
+    assert main(["eval", "synth", "--run", str(no_sampler), "--data", str(mini_data)]) == 2
+    assert "pipspose train sampler" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["eval", "synth", "--run", str(random_run), "--data", str(mini_data),
+              "--queries", "everywhere"])  # fmt: skip
+    assert exc.value.code == 2
+    assert "invalid choice: 'everywhere'" in capsys.readouterr().err
+
+
 def test_eval_nocs_run_writes_a_readable_results_file(
     mini_data: Path, random_run: Path, tmp_path: Path
 ) -> None:

@@ -18,6 +18,7 @@ from pipspose.commands.eval_run import (
     ObjectResult,
     _default_splits,
     estimate_samples,
+    estimator_overrides,
     find_categories,
     load_estimators,
     synth_samples,
@@ -68,7 +69,7 @@ def predict_nocs(args: argparse.Namespace) -> Path:
     if args.run is None or args.data is None:
         raise InputError("--run and --data go together: pipspose eval nocs --run RUN --data DIR")
     run, data = Path(args.run), Path(args.data)
-    overrides = {"ransac_iters": args.ransac_iters} if args.ransac_iters else {}
+    overrides = estimator_overrides(args)
     ests = load_estimators(run, args.category, args.device, args.student, **overrides)
     n = next(iter(ests.values())).config.n_points
     splits = _default_splits(data, args.split)
@@ -134,7 +135,7 @@ def predict_bop(args: argparse.Namespace) -> Path:
             raise DataFormatError(data, f"object {oid} of the run is not in models_info.json")
         size = np.asarray(info[oid].size_xyz, np.float64) / 1000.0
         diag = float(np.linalg.norm(size))
-        extra = {"ransac_iters": args.ransac_iters} if args.ransac_iters else {}
+        extra = estimator_overrides(args)
         ests[c] = PoseEstimator.from_run(
             run, obj_id=oid, device=args.device, student=args.student, object_scale=diag,
             model_extents=tuple((size / diag).tolist()), **extra,

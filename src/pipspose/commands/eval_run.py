@@ -40,11 +40,17 @@ from pipspose.errors import DataFormatError, DegenerateInputError, InputError
 from pipspose.evaluation.pose_errors import rotation_errors_deg, translation_errors_cm
 from pipspose.evaluation.summary import summarize_errors
 from pipspose.pose.calibration import crossfit_coverage
-from pipspose.pose.estimator import PoseEstimator
+from pipspose.pose.estimator import QUERY_CHOICES, PoseEstimator
 from pipspose.pose.uncertainty import coverage, mahalanobis_sq, pose_error_vector
 from pipspose.utils.device import device_arg
 
-__all__ = ["ObjectResult", "estimate_samples", "find_categories", "summarize_results"]
+__all__ = [
+    "ObjectResult",
+    "estimate_samples",
+    "estimator_overrides",
+    "find_categories",
+    "summarize_results",
+]
 
 log = logging.getLogger(__name__)
 
@@ -277,6 +283,7 @@ def _record(r: ObjectResult) -> dict[str, Any]:
         "num_pips_c": r.num_pips_c,
         "num_pips_s": r.num_pips_s,
         "query_source": r.query_source,
+        "num_queries": r.num_queries,
         "score": r.score,
         "failed": r.failed,
     }
@@ -394,6 +401,7 @@ def evaluate_synth(
         run=str(run), data=str(data), student=student, splits=split_list,
         skipped_categories=skipped, objects=[_record(r) for r in results],
         cov_scale={c: e.config.cov_scale for c, e in ests.items()},
+        queries={c: e.config.queries for c, e in ests.items()},
     )  # fmt: skip
     for c, e in ests.items():
         cal = e.calibration or {}
@@ -407,7 +415,7 @@ def evaluate_synth(
 
 def run_synth(args: argparse.Namespace) -> int:
     """``pipspose eval synth``."""
-    overrides = {"ransac_iters": args.ransac_iters} if args.ransac_iters else {}
+    overrides = estimator_overrides(args)
     payload = evaluate_synth(
         Path(args.run),
         Path(args.data),
@@ -437,6 +445,17 @@ def _num(x: float) -> str:
     return str(x) if isinstance(x, int) else ("nan" if math.isnan(x) else f"{x:.4g}")
 
 
+def estimator_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The :class:`EstimatorConfig` fields the common options set (``--ransac-iters``,
+    ``--queries``); an option left at its default sets nothing."""
+    out: dict[str, Any] = {}
+    if getattr(args, "ransac_iters", 0):
+        out["ransac_iters"] = int(args.ransac_iters)
+    if getattr(args, "queries", None):
+        out["queries"] = str(args.queries)
+    return out
+
+
 def add_common(p: argparse.ArgumentParser, required: bool) -> None:
     """The options every ``--run`` evaluation shares."""
     p.add_argument(
@@ -456,6 +475,12 @@ def add_common(p: argparse.ArgumentParser, required: bool) -> None:
         metavar="NAME",
         help="field folder to evaluate: student (default) or a baseline such as field_dense",
     )
+    p.add_argument(
+        "--queries", choices=QUERY_CHOICES, default=None,
+        help="where the field is queried at test time (default: what its training "
+        "strategy implies: pips for PIPS students, dense for field_dense, observed for "
+        "field_observed / field_near_surface); another value cross-evaluates a field",
+    )  # fmt: skip
 
 
 def add_parser(evsub: argparse._SubParsersAction) -> None:

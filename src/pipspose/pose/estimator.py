@@ -56,6 +56,7 @@ __all__ = [
     "EstimatorConfig",
     "PoseEstimate",
     "PoseEstimator",
+    "QUERY_CHOICES",
     "Timings",
     "dense_queries",
     "perturb_queries",
@@ -66,6 +67,8 @@ log = logging.getLogger(__name__)
 
 #: Query modes that ask the PIPS sampler for points (the others need no sampler).
 PIPS_QUERIES = ("pips", "pips_c")
+#: Every value of :attr:`EstimatorConfig.queries`.
+QUERY_CHOICES = (*PIPS_QUERIES, "dense", "observed")
 
 
 @dataclass(frozen=True)
@@ -120,7 +123,7 @@ class EstimatorConfig:
     sets it from the student's ``calibration.json`` when there is one."""
 
     def __post_init__(self) -> None:
-        if self.queries not in (*PIPS_QUERIES, "dense", "observed"):
+        if self.queries not in QUERY_CHOICES:
             raise InputError(
                 f"queries must be 'pips', 'pips_c', 'dense' or 'observed', got {self.queries!r}"
             )
