@@ -122,6 +122,51 @@ def test_efficiency_points_and_time(tmp_path, monkeypatch) -> None:
     assert "seed(s) [0, 1] do not" in res.md_path.read_text()  # _ctx runs 2 seeds
 
 
+def test_queries_cross_evaluation_table(tmp_path, monkeypatch) -> None:
+    """Every main field at every query set; the own-query row is main's summary (not
+    re-evaluated) and the verdicts compare the right cells."""
+    from pipspose.experiments import queries as qx
+
+    field_err = {"PIPS-S (full method)": 30.0, "dense random": 20.0, "near-surface": 40.0,
+                 "observed points (NOCS-style)": 50.0}  # fmt: skip
+    query_gain = {"pips": -5.0, "dense": 0.0, "observed": 3.0}
+    calls = []
+
+    def summary(rot: float) -> dict:
+        s = {"rot_err_median_deg": rot, "trans_err_median_cm": 2.0, "acc_5deg": 0.1,
+             "acc_5deg5cm": 0.05, "num_queries": 100.0,
+             "query_source": {"pips_s": 3, "pips_c": 1, "dense": 4, "observed": 4, "none": 2}}  # fmt: skip
+        return {"all": s, "per_split": {}}
+
+    def fake_variants(ctx, data, variants, splits=None):
+        return {lab: [VariantResult(lab, s, Path(lab), "student", 1.0,
+                                    summary(field_err[lab] + query_gain[qx.OWN_QUERIES[lab]] + s))
+                      for s in ctx.seeds] for lab, _ in variants}  # fmt: skip
+
+    def fake_evaluate(ctx, run_dir, data, student, splits=None, overrides=None):
+        calls.append((run_dir.name, overrides["queries"]))
+        return summary(field_err[run_dir.name] + query_gain[overrides["queries"]] + 0.5)
+
+    monkeypatch.setattr(qx, "ensure_data", lambda ctx, **kw: tmp_path)
+    monkeypatch.setattr(qx, "run_variants", fake_variants)
+    monkeypatch.setattr(qx, "evaluate", fake_evaluate)
+    res = qx.run(_ctx(tmp_path, "queries"))
+    rows = list(csv.DictReader(res.csv_path.open()))
+    assert len(rows) == 4 * 3 and len(calls) == 2 * 4 * 2  # 2 seeds, 2 foreign sets a field
+    assert ("PIPS-S (full method)", "pips") not in calls and ("dense random", "pips") in calls
+    cell = {(r["method"], r["queries"]): r for r in rows}
+    own = cell["dense random", "dense"]
+    assert own["own"] == "yes" and float(own["rot_err_median_deg"]) == pytest.approx(20.5)
+    assert float(cell["dense random", "pips"]["rot_err_median_deg"]) == pytest.approx(15.5)
+    # pips: 3 of the 12 estimated objects from P_S; the others are fallbacks.
+    assert float(cell["dense random", "pips"]["fallback"]) == pytest.approx(1 - 3 / 12)
+    # The dense field is better at P_S (training verdict fails), P_S helps it (test passes).
+    train, test = res.verdict.split("; ")
+    assert train.startswith("training:") and "does not reproduce" in train
+    assert test.startswith("test time:") and test.endswith(": reproduces")
+    assert res.figures[0].stat().st_size > 0
+
+
 def test_ablation_skip_leaves_the_row_out_and_says_so(tmp_path, monkeypatch) -> None:
     seen = {}
 
@@ -226,6 +271,7 @@ def test_seeds_change_numbers(work: Path) -> None:
                                 "with RGB (pixel colour)",
                                 "w/o RGB (= full method: the preset takes no RGB)"}),
         ("efficiency", "method", {"random", "PIPS-C", "PIPS-S"}),
+        ("queries", "queries", {"pips", "dense", "observed"}),
         ("params_rho", "value", {"0.3", "0.2", "0.1", "0.05"}),
         ("params_omega", "value", {"0.9", "0.7", "0.5", "0.3"}),
         ("params_h", "value", {"4", "8", "16", "32"}),

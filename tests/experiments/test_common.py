@@ -192,7 +192,8 @@ def test_difference_verdict_needs_more_than_the_spread() -> None:
 
 def test_registry_names_and_missing_module(monkeypatch: pytest.MonkeyPatch) -> None:
     want = {"main", "nocs_map", "instance", "ablation", "params_h", "params_rho",
-            "params_omega", "robustness", "perturbation", "efficiency", "crosstask"}  # fmt: skip
+            "params_omega", "robustness", "perturbation", "efficiency", "crosstask",
+            "queries"}  # fmt: skip
     assert set(EXPERIMENTS) == want
     for name in ("main", "nocs_map", "ablation", "params_h", "efficiency"):
         assert callable(get_experiment(name))

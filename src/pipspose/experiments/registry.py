@@ -54,6 +54,9 @@ _SPECS = (
                    "(statistics figure)"),
     ExperimentSpec("crosstask", "pipspose.experiments.crosstask", "run",
                    "SDF from depth with random vs PIPS-C points; sampler reused at instance level"),
+    ExperimentSpec("queries", "pipspose.experiments.queries", "run",
+                   "cross-evaluation: every main field queried at P_S, dense and observed "
+                   "points (training points vs test-time points; not a table of the paper)"),
 )  # fmt: skip
 
 #: Every experiment by name, in the order of the paper.
