@@ -79,6 +79,13 @@ def _cross(ctx: ExperimentContext, data: Any, v: VariantResult, queries: str) ->
     return VariantResult(v.label, v.seed, v.run_dir, v.student, v.train_wall_s, summ)
 
 
+def _rot_verdict(ours: dict[str, Any], other: dict[str, Any], claim: str) -> str:
+    """:func:`difference_verdict` on the rotation median (lower is better, degrees)."""
+    return difference_verdict(
+        ours, other, "rot_err_median_deg", claim, higher_better=False, scale=1.0, unit="deg"
+    )
+
+
 def _plot(ctx: ExperimentContext, rows: list[dict[str, Any]]) -> Any:
     fig, axes = new_figure(ncols=2, figsize=(11, 3.4))
     fields = [lab for lab, _ in MAIN_VARIANTS]
@@ -108,23 +115,21 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
             row = metric_row(vs, _KEYS, "all", method=lab, queries=q, own=own)
             rows.append({**row, "fallback": [_fallback(v, q) for v in vs]})
     at = {(r["method"], r["queries"]): r for r in rows}
-    rot = {"key": "rot_err_median_deg", "higher_better": False, "scale": 1.0, "unit": "deg"}
-    train_rot = difference_verdict(
-        at[FULL, "pips"], at[DENSE, "pips"], claim="training: the field trained on PIPS-S "
+    train_rot = _rot_verdict(
+        at[FULL, "pips"], at[DENSE, "pips"], "training: the field trained on PIPS-S "
         "points has a lower rotation median than the dense-random field, both queried at P_S",
-        **rot,
     )  # fmt: skip
     train_acc = difference_verdict(
         at[FULL, "pips"], at[DENSE, "pips"], "acc_5deg5cm",
         "training: the PIPS-S field beats the dense-random field on 5°5cm, both queried at P_S",
     )  # fmt: skip
-    test_rot = difference_verdict(
-        at[DENSE, "pips"], at[DENSE, "dense"], claim="test time: P_S queries give the "
-        "dense-random field a lower rotation median than its own dense queries", **rot,
+    test_rot = _rot_verdict(
+        at[DENSE, "pips"], at[DENSE, "dense"], "test time: P_S queries give the "
+        "dense-random field a lower rotation median than its own dense queries",
     )  # fmt: skip
-    test_full = difference_verdict(
-        at[FULL, "pips"], at[FULL, "dense"], claim="test time: the PIPS-S field queried at "
-        "P_S has a lower rotation median than queried at dense points", **rot,
+    test_full = _rot_verdict(
+        at[FULL, "pips"], at[FULL, "dense"], "test time: the PIPS-S field queried at "
+        "P_S has a lower rotation median than queried at dense points",
     )  # fmt: skip
     notes = [
         train_acc,
