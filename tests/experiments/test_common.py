@@ -188,6 +188,12 @@ def test_difference_verdict_needs_more_than_the_spread() -> None:
     one = difference_verdict({"a": [0.0625]}, {"a": [0.05]}, "a", "c")
     assert one == "c: difference +1.25 points, one seed: " + ONE_SEED_AHEAD
     assert "does not reproduce" in difference_verdict({"a": [0.05]}, {"a": [0.0625]}, "a", "c")
+    # A lead equal to its std is not enough, and both are printed to the same digits
+    # (0, 1, 2 objects of 80: mean 1.25 points, std 1.25; was printed "std 1.2").
+    tie = difference_verdict({"a": [0.0, 0.0125, 0.025]}, {"a": [0.0, 0.0, 0.0]}, "a", "c")
+    assert (
+        tie == "c: difference +1.25 points, std 1.25 over 3 seeds: does not reproduce at this scale"
+    )
 
 
 def test_registry_names_and_missing_module(monkeypatch: pytest.MonkeyPatch) -> None:

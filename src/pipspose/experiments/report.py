@@ -278,5 +278,5 @@ def difference_verdict(
     word = "reproduces" if good else "does not reproduce at this scale"
     if good and len(diffs) == 1:
         word = ONE_SEED_AHEAD
-    spread = f", std {s:.2g} over {len(diffs)} seeds" if len(diffs) > 1 else ", one seed"
+    spread = f", std {s:.3g} over {len(diffs)} seeds" if len(diffs) > 1 else ", one seed"
     return f"{claim}: difference {m:+.3g} {unit}{spread}: {word}"
