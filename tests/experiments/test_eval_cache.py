@@ -50,7 +50,7 @@ def test_fingerprint_follows_estimation_code_only(tmp_path: Path) -> None:
     code_fingerprint.cache_clear()
 
 
-def test_key_names_checkpoints_calibration_growth_and_code(
+def test_key_names_checkpoints_samplers_calibration_growth_and_code(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     run, data = _fake_run(tmp_path), tmp_path / "data"
@@ -66,6 +66,12 @@ def test_key_names_checkpoints_calibration_growth_and_code(
     os.utime(ck, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # a retrained student
     k1 = student_eval_key(run, data, "student", cats, splits=None, overrides={})
     assert k1["mtimes"] != k0["mtimes"]
+    assert k1["sampler_mtimes"] == [None] * 4  # (laptop, mug) x (sampler, sampler_no_c)
+    sck = run / "mug" / "sampler_no_c" / "checkpoint.pt"  # a (re)trained w/o-PIPS-C sampler
+    sck.parent.mkdir()
+    sck.write_bytes(b"s")
+    k1b = student_eval_key(run, data, "student", cats, splits=None, overrides={})
+    assert k1b != k1 and k1b["sampler_mtimes"][3] == sck.stat().st_mtime_ns
     (run / "laptop" / "student" / CALIBRATION_FILE).write_text("{}")
     k2 = student_eval_key(run, data, "student", cats, splits=None, overrides={})
     assert k2["calibration_mtimes"][1] is None and isinstance(k2["calibration_mtimes"][0], int)

@@ -5,7 +5,8 @@ summary in ``RUN/eval/exp_*.json``. A stored summary is reused only when its key
 the current one. The key names everything that can change the numbers:
 
 - the data folder (and its test frame counts, when ``--test-frames`` grew it);
-- the student checkpoints' (and calibration files') modification times;
+- the student checkpoints' (and calibration files') modification times, and the
+  samplers' (``sampler/``, ``sampler_no_c/``) of the student's categories;
 - the settings of the evaluation (splits, estimator overrides, perturbations);
 - the **code** that estimates and scores a pose: a SHA-1 over the sources in
   :data:`ESTIMATION_SOURCES`, so a page made after an estimation or metric change is
@@ -30,6 +31,10 @@ ESTIMATION_SOURCES: tuple[str, ...] = (
     "analysis", "data", "evaluation", "geometry", "models", "nn", "pose", "render",
     "utils", "commands/eval_run.py", "commands/eval_export.py",
 )  # fmt: skip
+
+
+#: The sampler folders of a category (:func:`pipspose.pose.estimator.sampler_path`).
+_SAMPLERS = ("sampler", "sampler_no_c")
 
 
 @functools.lru_cache(maxsize=4)
@@ -59,6 +64,10 @@ def student_eval_key(
     key: dict[str, Any] = {"data": str(data.resolve())}
     key.update(settings)
     key["mtimes"] = [(run / c / student / "checkpoint.pt").stat().st_mtime_ns for c in categories]
+    # The sampler picks the P_S points a PIPS student is queried at (sampler_no_c/: the
+    # w/o-PIPS-C student's); a retrained sampler changes the numbers of an unchanged field.
+    samplers = [run / c / s / "checkpoint.pt" for c in categories for s in _SAMPLERS]
+    key["sampler_mtimes"] = [p.stat().st_mtime_ns if p.is_file() else None for p in samplers]
     cal = [run / c / student / CALIBRATION_FILE for c in categories]
     if any(p.is_file() for p in cal):
         key["calibration_mtimes"] = [p.stat().st_mtime_ns if p.is_file() else None for p in cal]

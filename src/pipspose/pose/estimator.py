@@ -60,6 +60,7 @@ __all__ = [
     "Timings",
     "dense_queries",
     "perturb_queries",
+    "sampler_path",
     "select_queries",
 ]
 
@@ -232,11 +233,22 @@ def _check_points(points: object, min_points: int) -> torch.Tensor:
     return points
 
 
+def sampler_path(folder: str | Path, stage: dict[str, Any]) -> Path:
+    """The checkpoint of the sampler a student was trained on, from its stage record:
+    ``<folder>/sampler_no_c/checkpoint.pt`` for the ``pips_s_no_c`` strategy (the
+    ablation's PIPS-S without PIPS-C, which gates every voxel at test time too), else
+    ``<folder>/sampler/checkpoint.pt``."""
+    name = "sampler_no_c" if stage.get("strategy") == "pips_s_no_c" else "sampler"
+    return Path(folder) / name / "checkpoint.pt"
+
+
 def load_run_models(
     folder: str | Path, device: torch.device, student: str = "student"
 ) -> tuple[nn.Module, nn.Module | None, dict[str, Any]]:
     """The student field, the sampler and the student's stage record of one category
-    folder of a run (``<folder>/<student>/checkpoint.pt``, ``<folder>/sampler/checkpoint.pt``).
+    folder of a run (``<folder>/<student>/checkpoint.pt``, and the sampler the student was
+    trained on, :func:`sampler_path`: ``<folder>/sampler/checkpoint.pt``, or
+    ``sampler_no_c/`` for the w/o-PIPS-C ablation's student).
     ``student`` names a baseline field folder (``field_dense`` ...) or ``teacher``
     instead of the student; the returned record is the stage config (``data``,
     ``strategy``...). A missing sampler is returned as ``None`` (fields that query the
@@ -252,8 +264,7 @@ def load_run_models(
     from pipspose.training.stages import load_field
 
     folder = Path(folder)
-    paths = {"sampler": folder / "sampler" / "checkpoint.pt"}
-    paths["student"] = folder / student / "checkpoint.pt"
+    paths = {"student": folder / student / "checkpoint.pt"}
     if not paths["student"].is_file():
         raise DataFormatError(
             paths["student"], "missing student checkpoint; make it with `pipspose train student`"
@@ -263,6 +274,7 @@ def load_run_models(
     data = stage.get("data")
     if not isinstance(data, dict) or "num_points" not in data:
         raise DataFormatError(paths["student"], "config.stage.data.num_points is missing")
+    paths["sampler"] = sampler_path(folder, stage)
     if not paths["sampler"].is_file():
         return field, None, stage
     sampler = load_sampler(paths["sampler"], map_location=device)
@@ -356,7 +368,7 @@ class PoseEstimator(nn.Module):
         }
         if sampler is None and overrides.get("queries", base["queries"]) in PIPS_QUERIES:
             raise DataFormatError(
-                folder / "sampler" / "checkpoint.pt",
+                sampler_path(folder, stage),
                 f"missing sampler checkpoint (the {student!r} field queries PIPS points); "
                 "make it with `pipspose train sampler`",
             )
