@@ -99,6 +99,7 @@ def _plot(ctx: ExperimentContext, rows: list[dict[str, Any]]) -> Any:
         ax.set_xticks([j + 0.4 - width / 2 for j in range(len(fields))])
         ax.set_xticklabels([f.split(" (")[0] for f in fields], rotation=15)
         ax.set_ylabel(title)
+        ax.set_xlabel("field trained on")
     axes[1].legend(fontsize=7)
     return save_figure(ctx, fig, ctx.name)
 
