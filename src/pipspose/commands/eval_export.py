@@ -128,6 +128,7 @@ def predict_bop(args: argparse.Namespace) -> Path:
         objs = [c for c in objs if c in args.category]
     if not objs:
         raise DataFormatError(run, "no instance-level folder RUN/obj_<id:06d>/student to evaluate")
+    extra = estimator_overrides(args)
     ests = {}
     for c in objs:
         oid = int(c[4:])
@@ -135,7 +136,6 @@ def predict_bop(args: argparse.Namespace) -> Path:
             raise DataFormatError(data, f"object {oid} of the run is not in models_info.json")
         size = np.asarray(info[oid].size_xyz, np.float64) / 1000.0
         diag = float(np.linalg.norm(size))
-        extra = estimator_overrides(args)
         ests[c] = PoseEstimator.from_run(
             run, obj_id=oid, device=args.device, student=args.student, object_scale=diag,
             model_extents=tuple((size / diag).tolist()), **extra,

@@ -48,6 +48,7 @@ from pipspose.training.stages import (
     PipsQueryCache,
     StudentStage,
     TeacherStage,
+    sampler_folder,
 )
 from pipspose.utils.atomic import atomic_write_bytes, atomic_write_json
 from pipspose.utils.device import device_arg
@@ -347,7 +348,7 @@ def _train_category(
         )
     sampler_cfgs = [("sampler", cfg.sampler)]
     if cfg.student_strategy == "pips_s_no_c":
-        sampler_cfgs.append(("sampler_no_c", cfg.sampler.replace(use_pips_c=False)))
+        sampler_cfgs.append((sampler_folder("pips_s_no_c"), cfg.sampler.replace(use_pips_c=False)))
     if what in ("sampler", "all"):
         pgt, row = _pseudo_gt(cfg, out, cat_dir, data, info, progress)
         record(row)
@@ -390,8 +391,7 @@ def _train_category(
         if strategy in PIPS_STRATEGIES and (
             _finished_stage(cat_dir, sstage, cfg.student.max_steps) is None
         ):
-            sname = "sampler_no_c" if strategy == "pips_s_no_c" else "sampler"
-            sck = cat_dir / sname / "checkpoint.pt"
+            sck = cat_dir / sampler_folder(strategy) / "checkpoint.pt"
             if _finished(sck, cfg.sampler_train.max_steps) is None:
                 make = command_line("sampler", cfg, out, category)
                 pgt_path = cat_dir / "pseudo_gt.pt"

@@ -23,6 +23,7 @@ from typing import Any
 
 import pipspose
 from pipspose.pose.calibration import CALIBRATION_FILE
+from pipspose.training.stages import SAMPLER_FOLDERS
 
 #: Package parts (folders or files, relative to the package root) whose code runs in an
 #: evaluation: loading the test frames, the networks, pose fitting, the metrics.
@@ -31,10 +32,6 @@ ESTIMATION_SOURCES: tuple[str, ...] = (
     "analysis", "data", "evaluation", "geometry", "models", "nn", "pose", "render",
     "utils", "commands/eval_run.py", "commands/eval_export.py",
 )  # fmt: skip
-
-
-#: The sampler folders of a category (:func:`pipspose.pose.estimator.sampler_path`).
-_SAMPLERS = ("sampler", "sampler_no_c")
 
 
 @functools.lru_cache(maxsize=4)
@@ -66,7 +63,7 @@ def student_eval_key(
     key["mtimes"] = [(run / c / student / "checkpoint.pt").stat().st_mtime_ns for c in categories]
     # The sampler picks the P_S points a PIPS student is queried at (sampler_no_c/: the
     # w/o-PIPS-C student's); a retrained sampler changes the numbers of an unchanged field.
-    samplers = [run / c / s / "checkpoint.pt" for c in categories for s in _SAMPLERS]
+    samplers = [run / c / s / "checkpoint.pt" for c in categories for s in SAMPLER_FOLDERS]
     key["sampler_mtimes"] = [p.stat().st_mtime_ns if p.is_file() else None for p in samplers]
     cal = [run / c / student / CALIBRATION_FILE for c in categories]
     if any(p.is_file() for p in cal):

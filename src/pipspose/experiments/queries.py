@@ -33,6 +33,7 @@ from pipspose.experiments.common import (
     write_tables,
 )
 from pipspose.experiments.main import FULL, MAIN_VARIANTS
+from pipspose.pose.queries import default_queries
 
 __all__ = ["OWN_QUERIES", "QUERIES", "run"]
 
@@ -40,10 +41,7 @@ __all__ = ["OWN_QUERIES", "QUERIES", "run"]
 QUERIES = ("pips", "dense", "observed")
 #: The query set each main row uses (what :meth:`PoseEstimator.from_run` picks).
 OWN_QUERIES = {
-    FULL: "pips",
-    "dense random": "dense",
-    "near-surface": "observed",
-    "observed points (NOCS-style)": "observed",
+    lab: default_queries(str(ov.get("student_strategy", "pips_s"))) for lab, ov in MAIN_VARIANTS
 }
 DENSE = "dense random"
 _KEYS = ("rot_err_median_deg", "trans_err_median_cm", "acc_5deg", "acc_5deg5cm", "num_queries")

@@ -45,6 +45,7 @@ from pipspose.pose.predict import box_extents, fit_similarities
 from pipspose.pose.queries import (
     MIN_QUERIES,
     QuerySelection,
+    default_queries,
     dense_queries,
     perturb_queries,
     select_queries,
@@ -238,8 +239,9 @@ def sampler_path(folder: str | Path, stage: dict[str, Any]) -> Path:
     ``<folder>/sampler_no_c/checkpoint.pt`` for the ``pips_s_no_c`` strategy (the
     ablation's PIPS-S without PIPS-C, which gates every voxel at test time too), else
     ``<folder>/sampler/checkpoint.pt``."""
-    name = "sampler_no_c" if stage.get("strategy") == "pips_s_no_c" else "sampler"
-    return Path(folder) / name / "checkpoint.pt"
+    from pipspose.training.stages import sampler_folder
+
+    return Path(folder) / sampler_folder(str(stage.get("strategy", ""))) / "checkpoint.pt"
 
 
 def load_run_models(
@@ -354,16 +356,9 @@ class PoseEstimator(nn.Module):
             )
         field, sampler, stage = load_run_models(folder, dev, student)
         data = stage["data"]
-        strategy = str(stage.get("strategy", "pips_s"))
-        queries = {
-            "dense": "dense",
-            "observed": "observed",
-            "near_surface": "observed",
-            "pips_c": "pips_c",
-        }
         base: dict[str, Any] = {
             "n_points": int(data["num_points"]),
-            "queries": queries.get(strategy, "pips"),
+            "queries": default_queries(str(stage.get("strategy", "pips_s"))),
             "rgb": str(stage.get("rgb", "none")),
         }
         if sampler is None and overrides.get("queries", base["queries"]) in PIPS_QUERIES:

@@ -10,12 +10,34 @@ from typing import Any, NamedTuple
 
 import torch
 
-__all__ = ["MIN_QUERIES", "QuerySelection", "dense_queries", "perturb_queries", "select_queries"]
+__all__ = [
+    "MIN_QUERIES",
+    "QuerySelection",
+    "default_queries",
+    "dense_queries",
+    "perturb_queries",
+    "select_queries",
+]
 
 log = logging.getLogger("pipspose.pose.estimator")
 
 MIN_QUERIES = 3
 """A similarity needs 3 non-collinear correspondences."""
+
+#: The test-time query set of a field trained with each non-PIPS-S strategy (the PIPS-S
+#: strategies query ``"pips"``).
+STRATEGY_QUERIES = {
+    "dense": "dense",
+    "observed": "observed",
+    "near_surface": "observed",
+    "pips_c": "pips_c",
+}
+
+
+def default_queries(strategy: str) -> str:
+    """The :attr:`~pipspose.pose.estimator.EstimatorConfig.queries` a field trained with ``strategy`` is queried
+    at (what :meth:`~pipspose.pose.estimator.PoseEstimator.from_run` picks): ``pips`` for the PIPS-S strategies."""
+    return STRATEGY_QUERIES.get(strategy, "pips")
 
 
 class QuerySelection(NamedTuple):

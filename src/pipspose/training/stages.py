@@ -62,12 +62,23 @@ __all__ = [
     "symmetric_target",
     "field_loss",
     "load_field",
+    "sampler_folder",
 ]
 
 log = logging.getLogger(__name__)
 
 STRATEGIES = ("dense", "near_surface", "observed", "pips_c", "pips_s", "pips_s_no_c")
 PIPS_STRATEGIES = ("pips_c", "pips_s", "pips_s_no_c")
+#: The sampler folders of a category folder: the w/o-PIPS-C ablation has its own.
+SAMPLER_FOLDERS = ("sampler", "sampler_no_c")
+
+
+def sampler_folder(strategy: str) -> str:
+    """The sampler folder (of :data:`SAMPLER_FOLDERS`) whose points a student of
+    ``strategy`` is trained on and queried at: ``sampler_no_c`` for ``pips_s_no_c``."""
+    return "sampler_no_c" if strategy == "pips_s_no_c" else "sampler"
+
+
 #: The prior standard deviation of Eq. (adv2)'s target Gaussian, canonical units.
 #: 1 (the printed equation) forces Sigma >= I, which makes Sigma useless as a
 #: threshold or a weight at the object scale (diagonal 1); 0.02 (2% of the diagonal)
