@@ -49,5 +49,7 @@ def test_missing_no_c_sampler_is_named(tmp_path: Path) -> None:
     run = make_random_run(tmp_path / "run")
     _add_no_c(run)
     (run / "mug" / "sampler_no_c" / "checkpoint.pt").unlink()
-    with pytest.raises(DataFormatError, match=r"sampler_no_c[/\\]checkpoint.pt"):
+    with pytest.raises(DataFormatError, match=r"sampler_no_c[/\\]checkpoint.pt") as err:
         PoseEstimator.from_run(run, student="field_pips_s_no_c")
+    # the command that makes this sampler, not the one for the full method's
+    assert "`pipspose train sampler --strategy pips_s_no_c`" in str(err.value)

@@ -50,8 +50,9 @@ def test_teacher_only_run_loads_with_dense_queries_and_evaluates(teacher_run) ->
 
 def test_pips_queries_without_a_sampler_name_the_missing_checkpoint(teacher_run) -> None:
     run, _ = teacher_run
-    with pytest.raises(DataFormatError, match=r"sampler[/\\]checkpoint.pt.*missing sampler"):
+    with pytest.raises(DataFormatError, match=r"sampler[/\\]checkpoint.pt.*missing sampler") as err:
         PoseEstimator.from_run(run, student="teacher", queries="pips")
+    assert str(err.value).endswith("make it with `pipspose train sampler`")
     with pytest.raises(DataFormatError, match="student"):
         PoseEstimator.from_run(run, category="laptop")  # no student trained yet
     with pytest.raises(InputError, match="needs the PIPS sampler"):

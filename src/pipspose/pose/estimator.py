@@ -362,10 +362,12 @@ class PoseEstimator(nn.Module):
             "rgb": str(stage.get("rgb", "none")),
         }
         if sampler is None and overrides.get("queries", base["queries"]) in PIPS_QUERIES:
+            strategy = str(stage.get("strategy", "pips_s"))
+            flag = " --strategy pips_s_no_c" if strategy == "pips_s_no_c" else ""
             raise DataFormatError(
                 sampler_path(folder, stage),
                 f"missing sampler checkpoint (the {student!r} field queries PIPS points); "
-                "make it with `pipspose train sampler`",
+                f"make it with `pipspose train sampler{flag}`",
             )
         scfg = getattr(sampler, "cfg", None)
         if scfg is not None:
