@@ -356,14 +356,16 @@ class PoseEstimator(nn.Module):
             )
         field, sampler, stage = load_run_models(folder, dev, student)
         data = stage["data"]
+        strategy = str(stage.get("strategy", "pips_s"))
         base: dict[str, Any] = {
             "n_points": int(data["num_points"]),
-            "queries": default_queries(str(stage.get("strategy", "pips_s"))),
+            "queries": default_queries(strategy),
             "rgb": str(stage.get("rgb", "none")),
         }
         if sampler is None and overrides.get("queries", base["queries"]) in PIPS_QUERIES:
-            strategy = str(stage.get("strategy", "pips_s"))
-            flag = " --strategy pips_s_no_c" if strategy == "pips_s_no_c" else ""
+            # A strategy with a sampler folder of its own trains it with `--strategy`.
+            own = sampler_path(folder, stage).parent.name != "sampler"
+            flag = f" --strategy {strategy}" if own else ""
             raise DataFormatError(
                 sampler_path(folder, stage),
                 f"missing sampler checkpoint (the {student!r} field queries PIPS points); "
