@@ -17,7 +17,9 @@ determined, so its error there is meaningless) with its 2-fold cross-fitted
 calibration (:func:`pipspose.pose.calibration.crossfit_coverage`; factors relative to
 the reported covariance, which carries the run's ``calibration.json`` factor, listed
 under ``cov_scale``), per-object latency (median and p90,
-sampler / field / fit), and the same per subset and per category.
+sampler / field / fit), and the same per subset and per category; beside them the
+bound rows of :mod:`pipspose.commands.eval_bounds` (``bounds``: the oracle and the
+centroid baseline on the same objects), ``coord_rms`` and the ``broken`` verdict.
 """
 
 from __future__ import annotations
@@ -25,7 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +36,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from pipspose.commands.eval_bounds import add_bounds, batch_bounds, summary_lines
 from pipspose.data.types import Sample
 from pipspose.errors import DataFormatError, DegenerateInputError, InputError
 from pipspose.evaluation.pose_errors import rotation_errors_deg, translation_errors_cm
@@ -81,6 +83,12 @@ class ObjectResult:
     """The error message when the estimate failed (null pose)."""
     num_queries: int = 0
     """Points given to the fit (``P_S``, or the baseline's queries)."""
+    M_oracle: np.ndarray | None = None
+    """``(4, 4)`` the oracle row's pose (:mod:`pipspose.commands.eval_bounds`), or
+    ``None`` when the bounds were not computed."""
+    oracle_failed: str | None = None
+    coord_rms: float | None = None
+    """Symmetry-aware RMS coordinate error at the observed points (canonical units)."""
 
     @property
     def M_gt(self) -> np.ndarray:
@@ -113,12 +121,35 @@ def _null(est: PoseEstimator, s: Sample, split: str, msg: str) -> ObjectResult:
     )
 
 
-def _estimate_batch(
-    est: PoseEstimator, batch: list[Sample], split: str, device: torch.device
-) -> list[ObjectResult]:
+def _points(est: PoseEstimator, batch: list[Sample], device: torch.device) -> torch.Tensor:
     dtype = next(est.field.parameters()).dtype
-    pts = torch.as_tensor(np.stack([s.points for s in batch]), dtype=dtype, device=device)
-    out = est.estimate(pts, rgb_feats=est.sample_features(batch))
+    return torch.as_tensor(np.stack([s.points for s in batch]), dtype=dtype, device=device)
+
+
+def _with_bounds(
+    est: PoseEstimator,
+    res: list[ObjectResult],
+    device: torch.device,
+    out: Any = None,
+    pts: torch.Tensor | None = None,
+    feats: torch.Tensor | None = None,
+) -> list[ObjectResult]:
+    """``res`` with the oracle pose and ``coord_rms`` of :mod:`eval_bounds` filled in
+    (``out``, ``pts``, ``feats``: the estimate of the batch and what it was given)."""
+    batch = [r.sample for r in res]
+    if pts is None:
+        pts, feats = _points(est, batch, device), est.sample_features(batch)
+    for r, b in zip(res, batch_bounds(est, batch, pts, feats, out)):
+        r.M_oracle, r.oracle_failed, r.coord_rms = b
+    return res
+
+
+def _estimate_batch(
+    est: PoseEstimator, batch: list[Sample], split: str, device: torch.device, bounds: bool = False
+) -> list[ObjectResult]:
+    pts = _points(est, batch, device)
+    feats = est.sample_features(batch)
+    out = est.estimate(pts, rgb_feats=feats)
     per = out.timings.per_object(len(batch))
     M = out.matrix().cpu().numpy()
     res = []
@@ -138,7 +169,7 @@ def _estimate_batch(
                 num_queries=int(out.num_queries[b]),
             )
         )
-    return res
+    return _with_bounds(est, res, device, out, pts, feats) if bounds else res
 
 
 def estimator_key(sample: Sample) -> str:
@@ -152,12 +183,14 @@ def estimate_samples(
     batch_size: int = 8,
     device: torch.device | str = "cpu",
     progress: bool = False,
+    bounds: bool = False,
 ) -> tuple[list[ObjectResult], dict[str, int]]:
     """Estimate every ``(split, sample)`` whose category has an estimator.
 
     A batch that fails is redone object by object, so one degenerate object does not
     take its batch down; an object that still fails gets the null pose (module
-    docstring).
+    docstring). ``bounds``: also the oracle pose and ``coord_rms`` of each object
+    (:mod:`pipspose.commands.eval_bounds`; ``ObjectResult.M_oracle``, ``coord_rms``).
 
     Returns:
         the results in input order, and ``{category: count}`` of skipped samples.
@@ -171,16 +204,17 @@ def estimate_samples(
         cat, split = key
         batch, est = pending.pop(key), estimators[cat]
         try:
-            results.extend(_estimate_batch(est, batch, split, device))
+            results.extend(_estimate_batch(est, batch, split, device, bounds))
             return
         except DegenerateInputError:
             pass
         for s in batch:
             try:
-                results.extend(_estimate_batch(est, [s], split, device))
+                results.extend(_estimate_batch(est, [s], split, device, bounds))
             except DegenerateInputError as err:
                 log.warning("%s: estimate failed, null pose recorded: %s", s.source, err)
-                results.append(_null(est, s, split, str(err)))
+                null = [_null(est, s, split, str(err))]
+                results.extend(_with_bounds(est, null, device) if bounds else null)
 
     for split, s in tqdm(samples, desc="estimate", unit="obj", disable=not progress):
         cat = estimator_key(s)
@@ -286,6 +320,9 @@ def _record(r: ObjectResult) -> dict[str, Any]:
         "num_queries": r.num_queries,
         "score": r.score,
         "failed": r.failed,
+        "coord_rms": r.coord_rms,
+        "M_oracle": None if r.M_oracle is None else r.M_oracle.tolist(),
+        "oracle_failed": r.oracle_failed,
     }
 
 
@@ -352,17 +389,18 @@ def estimate_synth(
     batch_size: int = 8,
     seed: int = 0,
     progress: bool = False,
+    bounds: bool = False,
     **overrides: Any,
 ) -> tuple[dict[str, PoseEstimator], list[ObjectResult], dict[str, int]]:
     """Every object of ``DATA``'s ``splits`` estimated by the run's estimators (one per
     category, all with the same ``N``): the estimators, the results in input order and
-    the skipped counts of :func:`estimate_samples`."""
+    the skipped counts of :func:`estimate_samples` (``bounds``: with the bound values)."""
     ests = load_estimators(Path(run), categories, device, student, **overrides)
     n_points = {e.config.n_points for e in ests.values()}
     if len(n_points) != 1:
         raise InputError(f"the run's categories were trained with different N {n_points}")
     samples = synth_samples(Path(data), splits, n_points.pop(), seed)
-    results, skipped = estimate_samples(ests, samples, batch_size, device, progress)
+    results, skipped = estimate_samples(ests, samples, batch_size, device, progress, bounds)
     return ests, results, skipped
 
 
@@ -376,17 +414,20 @@ def evaluate_synth(
     batch_size: int = 8,
     seed: int = 0,
     progress: bool = False,
+    bounds: bool = True,
     **overrides: Any,
 ) -> dict[str, Any]:
     """The ``eval synth`` summary of one field of a run (``student`` or a baseline
     folder) on the synthetic test subsets: overall, ``per_split``, ``per_category``
-    and every object's record. ``overrides`` go to :class:`EstimatorConfig` (e.g.
-    ``query_noise``, ``ransac_iters``)."""
+    and every object's record; with ``bounds``, the oracle and centroid rows
+    (``bounds``), ``coord_rms`` and the ``broken`` verdict of
+    :func:`pipspose.commands.eval_bounds.add_bounds`. ``overrides`` go to
+    :class:`EstimatorConfig` (e.g. ``query_noise``, ``ransac_iters``)."""
     run, data = Path(run), Path(data)
     split_list = _default_splits(data, splits)
     ests, results, skipped = estimate_synth(
         run, data, split_list, student, categories, device, batch_size, seed, progress,
-        **overrides,
+        bounds, **overrides,
     )  # fmt: skip
     payload = summarize_results(results)
     payload["per_split"] = {
@@ -403,6 +444,8 @@ def evaluate_synth(
         cov_scale={c: e.config.cov_scale for c, e in ests.items()},
         queries={c: e.config.queries for c, e in ests.items()},
     )  # fmt: skip
+    if bounds:
+        add_bounds(payload, results, split_list, list(ests))
     for c, e in ests.items():
         cal = e.calibration or {}
         same = sorted(set(cal.get("splits", [])) & set(split_list))
@@ -428,10 +471,8 @@ def run_synth(args: argparse.Namespace) -> int:
         args.progress,
         **overrides,
     )
-    keys = ("rot_err_mean_deg", "rot_err_median_deg", "trans_err_mean_cm", "acc_5deg",
-            "acc_5deg5cm", "num_pips_c", "num_pips_s", "count", "failed")  # fmt: skip
-    for name, summ in [("all", payload), *payload["per_split"].items()]:
-        print(f"{name:<18}" + "  ".join(f"{k}={_num(summ[k])}" for k in keys))
+    for line in summary_lines(payload):
+        print(line)
     if args.json_out:
         from pipspose.utils.atomic import atomic_write_text
 
@@ -439,10 +480,6 @@ def run_synth(args: argparse.Namespace) -> int:
         atomic_write_text(Path(args.json_out), text + "\n")
         log.info("wrote %s", args.json_out)
     return 0
-
-
-def _num(x: float) -> str:
-    return str(x) if isinstance(x, int) else ("nan" if math.isnan(x) else f"{x:.4g}")
 
 
 def estimator_overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -491,7 +528,11 @@ def add_parser(evsub: argparse._SubParsersAction) -> None:
         description=(
             "Estimate every object of the synthetic benchmark's test subsets with the run's "
             "PIPS estimator and report mean/median rotation (deg) and translation (cm) "
-            "errors, 5deg and 5deg5cm accuracy, PIPS point counts and latency."
+            "errors, 5deg and 5deg5cm accuracy, PIPS point counts and latency, beside an "
+            "oracle row (ground-truth coordinates through the same fit) and a centroid row "
+            "(translation only), the field's coordinate RMS at the observed points "
+            "(coord_rms) and a 'broken' verdict when the learned translation median is not "
+            "below the centroid's."
         ),
     )
     add_common(p, required=True)

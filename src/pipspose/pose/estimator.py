@@ -197,6 +197,12 @@ class PoseEstimate:
     num_inliers: torch.Tensor
     query_source: list[str] = field(default_factory=list)
     timings: Timings = Timings(0.0, 0.0, 0.0)
+    selection: QuerySelection | None = None
+    """The query points the fit used (``queries (B, Q, 3)``, ``valid (B, Q)``)."""
+    coords: torch.Tensor | None = None
+    """``(B, Q, 3)`` the canonical coordinates fitted at them (the field's output)."""
+    coord_cov: torch.Tensor | None = None
+    """``(B, Q, 3, 3)`` their covariances, or ``None`` (a field without the head)."""
 
     @property
     def size(self) -> torch.Tensor:
@@ -419,16 +425,33 @@ class PoseEstimator(nn.Module):
             InputError: bad shape, NaN/inf points.
             DegenerateInputError: too few points, or no consistent pose (names the item).
         """
-        cfg = self.config
         points = _check_points(points, MIN_QUERIES)
+        t0 = time.perf_counter()
+        sel = self._select(points)
+        t1 = time.perf_counter()
+        out = self.field(points, sel.queries, rgb_feats)
+        t2 = time.perf_counter()
+        est = self.fit_pose(points, sel, out.coords, out.cov, generator)
+        est.timings = Timings(t1 - t0, t2 - t1, est.timings.fit_s)
+        return est
+
+    @torch.no_grad()
+    def query_points(self, points: torch.Tensor) -> QuerySelection:
+        """Step 1 of the module docstring: where :meth:`estimate` queries the field for
+        ``points (B, N, 3)`` (``config.queries``; the dense cube and the test-time
+        perturbation draw from a generator seeded with ``config.seed``, so a call
+        repeats :meth:`estimate`'s points for the same batch)."""
+        return self._select(_check_points(points, MIN_QUERIES))
+
+    def _select(self, points: torch.Tensor) -> QuerySelection:
+        cfg = self.config
         B = points.shape[0]
         grid_centre = points.mean(dim=1)
         side = cfg.grid_side_factor * cfg.object_scale
-        grid_side = torch.full((B,), side, dtype=points.dtype, device=points.device)
         qgen = torch.Generator().manual_seed(cfg.seed + 7919)
-        t0 = time.perf_counter()
         if cfg.queries in PIPS_QUERIES:
             assert self.sampler is not None  # __init__ refuses PIPS queries without one
+            grid_side = torch.full((B,), side, dtype=points.dtype, device=points.device)
             sel = select_queries(
                 points, self.sampler(points, grid_centre, grid_side), cfg.queries == "pips"
             )
@@ -436,19 +459,39 @@ class PoseEstimator(nn.Module):
                 sel = perturb_queries(
                     sel, cfg.query_noise * cfg.object_scale, cfg.query_dropout, qgen
                 )
-        else:
-            q = (
-                dense_queries(grid_centre, side, cfg.num_dense_queries, qgen)
-                if cfg.queries == "dense"
-                else points
-            )
-            none = torch.zeros(B, dtype=torch.long, device=points.device)
-            sel = QuerySelection(
-                q, torch.ones(q.shape[:2], dtype=torch.bool, device=points.device),
-                none, none, [cfg.queries] * B,
-            )  # fmt: skip
-        t1 = time.perf_counter()
-        out = self.field(points, sel.queries, rgb_feats)
+            return sel
+        q = (
+            dense_queries(grid_centre, side, cfg.num_dense_queries, qgen)
+            if cfg.queries == "dense"
+            else points
+        )
+        none = torch.zeros(B, dtype=torch.long, device=points.device)
+        return QuerySelection(
+            q, torch.ones(q.shape[:2], dtype=torch.bool, device=points.device),
+            none, none, [cfg.queries] * B,
+        )  # fmt: skip
+
+    @torch.no_grad()
+    def fit_pose(
+        self,
+        points: torch.Tensor,
+        sel: QuerySelection,
+        coords: torch.Tensor,
+        cov: torch.Tensor | None,
+        generator: torch.Generator | None = None,
+    ) -> PoseEstimate:
+        """Step 3 of the module docstring with this estimator's settings: the pose of
+        canonical coordinates ``coords (B, Q, 3)`` (covariances ``cov (B, Q, 3, 3)`` or
+        ``None``) at the points of ``sel`` (:meth:`query_points`), and the box from
+        ``points (B, N, 3)``. :meth:`estimate` gives it the field's output; the oracle
+        row of ``pipspose eval synth`` the ground-truth coordinates, so that both go
+        through one fit. ``timings`` holds only ``fit_s``.
+
+        Raises:
+            DegenerateInputError: no consistent pose (names the batch item).
+        """
+        cfg = self.config
+        B = points.shape[0]
         t2 = time.perf_counter()
         if generator is None:
             # CPU generators: the same RANSAC samples on every device (geometry.ransac).
@@ -456,10 +499,10 @@ class PoseEstimator(nn.Module):
         else:
             gens = [generator] * B
         fit = fit_similarities(
-            out.coords,
+            coords,
             sel.queries,
             sel.valid,
-            out.cov,
+            cov,
             gens,
             cfg.object_scale,
             fixed_scale=cfg.mode == "instance",
@@ -489,7 +532,10 @@ class PoseEstimator(nn.Module):
             num_queries=sel.valid.sum(-1),
             num_inliers=fit.num_inliers,
             query_source=sel.source,
-            timings=Timings(t1 - t0, t2 - t1, t3 - t2),
+            timings=Timings(0.0, 0.0, t3 - t2),
+            selection=sel,
+            coords=coords,
+            coord_cov=cov,
         )
 
     def sample_features(self, samples: list[Any]) -> torch.Tensor | None:
