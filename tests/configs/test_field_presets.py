@@ -15,10 +15,10 @@ def test_presets_have_the_documented_sizes():
         13,
         "I",
     )
-    cpu = field_preset("cpu")
+    cpu = field_preset("medium")
     assert cpu.level_sizes(cpu.num_points) == (512, 128, 32)
     assert (cpu.num_support, cpu.group) == (7, "I")
-    assert set(FIELD_PRESETS) == {"tiny", "cpu", "paper"}
+    assert set(FIELD_PRESETS) == {"tiny", "vn", "medium", "paper"}
     for cfg in FIELD_PRESETS.values():
         assert cfg.min_points() <= cfg.num_points
         assert cfg.rgb_dim == 0  # RGB is off unless asked for
@@ -63,7 +63,7 @@ def test_every_field_has_a_docstring_in_the_source():
 )
 def test_bad_values_are_rejected(changes, match):
     with pytest.raises(InputError, match=match):
-        field_preset("cpu", **changes)
+        field_preset("medium", **changes)
 
 
 def test_unknown_names_and_keys():

@@ -107,7 +107,7 @@ def test_whole_model_equivariance_fp32_cpu_preset_icosahedral_with_float64_cloud
     # cloud 0.7 m away is rounded at 6e-8 m (1e-6 of the object's radius) and the
     # network amplifies that to ~6e-4 (docs/performance.md); passing the cloud in float64
     # (the field centres it before the cast) keeps the error under the 1e-4 bound. ~90 s.
-    cfg = field_preset("cpu")
+    cfg = field_preset("medium")
     net = ImplicitField(cfg).eval()
     g = torch.Generator().manual_seed(0)
     p = torch.randn(1, cfg.num_points, 3, generator=g, dtype=torch.float64)

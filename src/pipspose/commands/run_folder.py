@@ -19,6 +19,7 @@ LOOSE_KEYS = frozenset(
     {
         "teacher",
         "sampler_train",
+        "val_data",
         "student",
         "student_strategy",
         "student_uncertainty",

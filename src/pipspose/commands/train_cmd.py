@@ -31,6 +31,7 @@ import torch
 
 from pipspose.commands.run_folder import check_run_config
 from pipspose.commands.train_summary import append_summary, training_env
+from pipspose.configs.field_presets import FieldConfig
 from pipspose.configs.run_presets import RUN_PRESETS, RunConfig, run_preset
 from pipspose.errors import DataFormatError, InputError, PipsposeError
 from pipspose.nn.colour import RGB_INPUTS
@@ -89,7 +90,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="student uncertainty head and loss (ablation)",
     )
-    p.add_argument("--backbone", choices=("so3", "gcn3d"), default=None, help="student encoder")
+    p.add_argument(
+        "--backbone", choices=("so3", "gcn3d", "vn"), default=None, help="student encoder"
+    )
+    p.add_argument(
+        "--val-data",
+        type=Path,
+        default=None,
+        help="dataset root whose test_* splits validate every field stage while it trains "
+        "(coord_rms and a quick 5deg5cm in the stage's log and TensorBoard); use data "
+        "generated with another --seed than the data you test on",
+    )
     p.add_argument(
         "--rgb", choices=RGB_INPUTS, default=None, help="RGB input of the fields (default: none)"
     )
@@ -264,6 +275,45 @@ def build_pips_cache(
     return PipsQueryCache(chunks[0], count, src)
 
 
+def _scaled(field: FieldConfig, cfg: RunConfig, data: TrainingSet) -> FieldConfig:
+    """``field`` with the run's input normalisation: ``input_scale = diagonal / 2`` of
+    the training set (the category mean; instance level: the object's own)."""
+    if cfg.input_scale == "rms":
+        return field
+    diag = data.diagonal if data.diagonal == data.diagonal else float(data.s.mean())
+    return field.replace(input_scale=round(diag / 2, 6))
+
+
+def _validation_set(
+    cfg: RunConfig, category: str, data: TrainingSet
+) -> dict[str, TrainingSet] | None:
+    """The objects of every test split of ``cfg.val_data`` (``None`` without one)."""
+    if not cfg.val_data:
+        return None
+    return {
+        split: load_training_set(
+            cfg.val_data,
+            split,
+            category,
+            cfg.n_points,
+            torch.Generator().manual_seed(cfg.seed + 1),
+            fmt=cfg.fmt,
+            diagonal=None if data.diagonal != data.diagonal else data.diagonal,
+            sym_steps=cfg.sym_steps,
+            rgb=cfg.rgb,
+        )
+        for split in _data_test_splits(Path(cfg.val_data), cfg.fmt)
+    }
+
+
+def _data_test_splits(root: Path, fmt: str) -> list[str]:
+    base = root / "CAMERA" if fmt == "nocs" and (root / "CAMERA").is_dir() else root
+    found = sorted(p.name for p in base.iterdir() if p.is_dir() and p.name.startswith("test"))
+    if not found:
+        raise DataFormatError(root, f"no test_* split folders under {base} to validate on")
+    return found
+
+
 def _train_category(
     cfg: RunConfig,
     what: str,
@@ -292,7 +342,9 @@ def _train_category(
         sym_steps=cfg.sym_steps,
         progress=progress,
         rgb=cfg.rgb,
+        pool_points=cfg.pool_points,
     )
+    val = _validation_set(cfg, category, data)
     record(
         {
             "category": category,
@@ -336,13 +388,18 @@ def _train_category(
         run(
             TeacherStage(
                 data,
-                cfg.field,
+                _scaled(cfg.field, cfg, data),
                 batch_size=cfg.batch_size,
                 num_queries=cfg.teacher_queries,
                 prior_std=cfg.prior_std,
                 rotation_augment=cfg.rotation_augment,
                 device=device,
                 rgb=cfg.rgb,
+                augment=cfg.augment(),
+                query_mix=cfg.query_mix,
+                dense_near_sigma=cfg.dense_near_sigma,
+                coord_weight=cfg.coord_weight,
+                val_data=val,
             ),
             cfg.teacher,
         )
@@ -374,7 +431,7 @@ def _train_category(
         )
         sstage = StudentStage(
             data,
-            cfg.student_field(),
+            _scaled(cfg.student_field(), cfg, data),
             strategy=strategy,
             name=student_stage_name(cfg),
             batch_size=cfg.batch_size,
@@ -387,6 +444,9 @@ def _train_category(
             pips=stand_in if strategy in PIPS_STRATEGIES else None,
             device=device,
             rgb=cfg.rgb,
+            augment=cfg.augment(),
+            coord_weight=cfg.coord_weight,
+            val_data=val,
         )
         if strategy in PIPS_STRATEGIES and (
             _finished_stage(cat_dir, sstage, cfg.student.max_steps) is None
@@ -560,6 +620,7 @@ def _main(args: argparse.Namespace) -> int:
             ("student_strategy", args.strategy),
             ("student_uncertainty", args.uncertainty),
             ("student_backbone", args.backbone),
+            ("val_data", None if args.val_data is None else str(args.val_data.resolve())),
         )
         if v is not None
     }

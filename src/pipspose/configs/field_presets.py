@@ -16,9 +16,14 @@ from typing import Any
 from pipspose.errors import InputError
 from pipspose.geometry.rotations import GROUP_ORDERS
 
-__all__ = ["FIELD_PRESETS", "FieldConfig", "field_preset"]
+__all__ = ["FIELD_PRESETS", "LATER_KEYS", "FieldConfig", "field_preset"]
 
-_BACKBONES = ("so3", "gcn3d")
+#: FieldConfig settings added after checkpoints were first written, with their default
+#: (the behaviour every older checkpoint had): :meth:`FieldConfig.to_dict` leaves them
+#: out at that value.
+LATER_KEYS: dict[str, Any] = {"input_scale": 0.0}
+
+_BACKBONES = ("so3", "gcn3d", "vn")
 _UNCERTAINTIES = ("anisotropic", "scalar", "none")
 _SELECTIONS = ("soft", "hard")
 _IMPLS = ("fast", "naive")
@@ -30,16 +35,19 @@ class FieldConfig:
     (paper Fig. so3_pipeline)."""
 
     backbone: str = "so3"
-    """Encoder: ``"so3"`` (the paper's SO(3)-equivariant graph convolutions) or
-    ``"gcn3d"`` (the plain 3D-GCN, the non-equivariant ablation backbone)."""
+    """Encoder: ``"so3"`` (the paper's SO(3)-equivariant graph convolutions),
+    ``"gcn3d"`` (the plain 3D-GCN, the non-equivariant ablation backbone) or ``"vn"``
+    (vector-neuron edge convolutions, :mod:`pipspose.nn.vn_edge`: exactly equivariant
+    for every rotation, no loop over a group)."""
 
     num_points: int = 512
     """N, the number of input points the preset is sized for (the model accepts any
     N large enough for the neighbourhoods, see :meth:`min_points`)."""
 
-    channels: tuple[int, int, int, int, int] = (32, 32, 64, 64, 128)
-    """Output channels of the five conv layers: surface conv and graph conv at N,
-    two graph convs at N / r, one graph conv at N / r^2."""
+    channels: tuple[int, ...] = (32, 32, 64, 64, 128)
+    """so3 / gcn3d: output channels of the five conv layers (surface conv and graph conv
+    at N, two graph convs at N / r, one graph conv at N / r^2). vn: 2-6 entries, the
+    edge convolutions' widths and, last, the width of the mixed per-point feature."""
 
     pool_ratio: int = 4
     """r, the farthest-point downsampling ratio of each of the two pooling layers."""
@@ -86,6 +94,12 @@ class FieldConfig:
     sdf: bool = False
     """Also predict a signed distance in canonical units (the cross-task experiment)."""
 
+    input_scale: float = 0.0
+    """Length (metres) the centred cloud and queries are divided by: 0 uses the cloud's
+    own RMS radius (shrinks when the object is occluded, so the field sees another
+    scale), > 0 a fixed length, e.g. half the category's mean box diagonal (what the
+    training stages set: occlusion then changes nothing but which points are seen)."""
+
     rgb_dim: int = 0
     """Channels of the per-point RGB features passed to ``forward`` (0: no RGB)."""
     vn_batch_norm: bool = False
@@ -101,8 +115,14 @@ class FieldConfig:
         _one_of("selection", self.selection, _SELECTIONS)
         _one_of("conv_impl", self.conv_impl, _IMPLS)
         _one_of("group", self.group, tuple(GROUP_ORDERS))
-        if len(self.channels) != 5 or any(int(c) < 4 for c in self.channels):
-            raise InputError(f"channels must be 5 ints >= 4, got {self.channels}")
+        lengths = (2, 3, 4, 5, 6) if self.backbone == "vn" else (5,)
+        if len(self.channels) not in lengths or any(int(c) < 4 for c in self.channels):
+            raise InputError(
+                f"channels must be {' or '.join(map(str, lengths))} ints >= 4 for backbone "
+                f"{self.backbone!r}, got {self.channels}"
+            )
+        if not self.input_scale >= 0:
+            raise InputError(f"input_scale must be >= 0 metres, got {self.input_scale}")
         for name in ("num_points", "pool_ratio", "neighbors", "num_support", "prop_neighbors"):
             if int(getattr(self, name)) < 1:
                 raise InputError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -142,6 +162,8 @@ class FieldConfig:
         161
         """
         need = self.neighbors + 1
+        if self.backbone == "vn":  # one level, no pooling
+            return need
         return (need - 1) * self.pool_ratio * self.pool_ratio + 1
 
     def replace(self, **changes: Any) -> FieldConfig:
@@ -153,16 +175,20 @@ class FieldConfig:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain-Python dict (tuples as lists) for checkpoints and JSON."""
+        """Plain-Python dict (tuples as lists) for checkpoints and JSON. Settings added
+        after checkpoints were first written (:data:`LATER_KEYS`) appear only where they
+        differ from their default, so older checkpoints and run folders still match."""
         return {
-            k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
+            k: list(v) if isinstance(v, tuple) else v
+            for k, v in dataclasses.asdict(self).items()
+            if not (k in LATER_KEYS and v == LATER_KEYS[k])
         }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FieldConfig:
         """Inverse of :meth:`to_dict`; unknown keys are an error, not ignored.
 
-        >>> cfg = field_preset("cpu")
+        >>> cfg = field_preset("medium")
         >>> FieldConfig.from_dict(cfg.to_dict()) == cfg
         True
         """
@@ -183,9 +209,11 @@ def _one_of(name: str, value: str, allowed: tuple[str, ...]) -> None:
 
 
 #: Named presets. ``tiny``: CPU demos and tests (a forward+backward step at batch 8 in
-#: about 0.3 s on 2 cores); ``cpu``: the CPU sizes EQCONV.md plans with (512 -> 128 ->
-#: 32 points, U = 7, |G| = 60, batch 2 in a few seconds); ``paper``: the paper's sizes
-#: (1024 points, K = 10, U = 13, |G| = 60), GPU work.
+#: about 0.3 s on 2 cores); ``vn``: the field of the ``cpu`` run preset (vector-neuron
+#: edge convolutions); ``medium``: the so3 sizes EQCONV.md plans with (512 -> 128 -> 32
+#: points, U = 7, |G| = 60, batch 2 in a few seconds; the ``medium`` run preset, called
+#: ``cpu`` before session 12); ``paper``: the paper's sizes (1024 points, K = 10, U = 13,
+#: |G| = 60), GPU work.
 FIELD_PRESETS: dict[str, FieldConfig] = {
     "tiny": FieldConfig(
         num_points=256,
@@ -197,13 +225,24 @@ FIELD_PRESETS: dict[str, FieldConfig] = {
         prop_channels=(32,),
         head_hidden=(64,),
     ),
-    "cpu": FieldConfig(
+    "medium": FieldConfig(
         num_points=512,
         channels=(32, 32, 64, 64, 128),
         pool_ratio=4,
         neighbors=10,
         num_support=7,
         group="I",
+        prop_channels=(64, 64),
+        head_hidden=(128, 128),
+    ),
+    # vn: the CPU default (docs/decisions.md, "Backbone"): three VN edge convolutions on
+    # one kNN graph (K = 12), exactly SO(3)-equivariant, ~90 k parameters, ~0.25 s per
+    # training step at batch 8 x 384 points x 512 queries on one core.
+    "vn": FieldConfig(
+        backbone="vn",
+        num_points=384,
+        channels=(16, 32, 32, 64),
+        neighbors=12,
         prop_channels=(64, 64),
         head_hidden=(128, 128),
     ),

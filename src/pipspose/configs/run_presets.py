@@ -22,6 +22,7 @@ from pipspose.configs.field_presets import FieldConfig, field_preset
 from pipspose.errors import InputError
 from pipspose.models.sampler import SamplerConfig, sampler_preset
 from pipspose.nn.colour import rgb_input_dim
+from pipspose.training.augment import CloudAugment
 from pipspose.training.trainer import TrainerConfig
 
 __all__ = ["LEGACY_DEFAULTS", "RUN_PRESETS", "RunConfig", "run_preset"]
@@ -29,7 +30,18 @@ __all__ = ["LEGACY_DEFAULTS", "RUN_PRESETS", "RunConfig", "run_preset"]
 #: RunConfig keys added after run folders were first written, with the value every
 #: older run had: a ``run_config.json`` without the key is read as having this value
 #: (so adding a setting does not make finished runs look like another config).
-LEGACY_DEFAULTS: dict[str, Any] = {"rgb": "none"}
+LEGACY_DEFAULTS: dict[str, Any] = {
+    "rgb": "none",
+    "pool_points": 0,
+    "occlusion_prob": 0.0,
+    "min_visible": 0.1,
+    "depth_noise": 0.0,
+    "query_mix": [0.0, 0.0],
+    "dense_near_sigma": 0.05,
+    "coord_weight": 0.0,
+    "input_scale": "rms",
+    "val_data": "",
+}
 
 _STRATEGIES = ("dense", "near_surface", "observed", "pips_c", "pips_s", "pips_s_no_c")
 _UNCERTAINTIES = ("anisotropic", "scalar", "none")
@@ -95,6 +107,30 @@ class RunConfig:
     :mod:`pipspose.nn.colour`; the stand-in for the paper's DINOv2 features, whose
     weights are not shipped). Needs ``field.rgb_dim`` to match: use :meth:`with_rgb`.
     The sampler stays geometry-only."""
+    pool_points: int = 0
+    """P > N keeps P observed points per training object and redraws the N the fields
+    read every step (:mod:`pipspose.training.augment`); 0: the N fixed points."""
+    occlusion_prob: float = 0.0
+    """With a pool: probability of an occlusion cut-out per object and step."""
+    min_visible: float = 0.1
+    """With a pool: smallest fraction of the pool an occlusion cut-out keeps."""
+    depth_noise: float = 0.0
+    """With a pool: largest depth-noise std added along the rays, metres."""
+    query_mix: tuple[float, float] = (0.0, 0.0)
+    """``(near, inside)`` fractions of the teacher's dense queries drawn near the
+    observed surface and inside the object's box (the rest uniform in the cube);
+    ``(0, 0)`` is the paper's uniform cube."""
+    dense_near_sigma: float = 0.05
+    """Std of the near-surface dense queries, fraction of the diagonal."""
+    coord_weight: float = 0.0
+    """Weight of a coordinate MSE added to the uncertainty losses (0: Eq. adv2 alone)."""
+    input_scale: str = "rms"
+    """How the fields normalise their input: ``"rms"`` (the cloud's RMS radius; changes
+    under occlusion) or ``"diagonal"`` (half the training set's diagonal, fixed)."""
+    val_data: str = ""
+    """A dataset root whose test splits validate the fields during training
+    (``coord_rms`` curves in each stage's log); never the data a run is tested on.
+    Empty: no validation."""
     sym_steps: int = 12
     """Steps a continuous symmetry axis is cut into for the symmetry-aware losses."""
     seed: int = 0
@@ -120,8 +156,10 @@ class RunConfig:
                 f"student_uncertainty must be one of {list(_UNCERTAINTIES)}, "
                 f"got {self.student_uncertainty!r}"
             )
-        if self.student_backbone not in ("so3", "gcn3d"):
-            raise InputError(f"student_backbone must be so3|gcn3d, got {self.student_backbone!r}")
+        if self.student_backbone not in ("so3", "gcn3d", "vn"):
+            raise InputError(
+                f"student_backbone must be so3|gcn3d|vn, got {self.student_backbone!r}"
+            )
         dim = rgb_input_dim(self.rgb)
         if self.field.rgb_dim != dim:
             raise InputError(
@@ -144,6 +182,19 @@ class RunConfig:
             raise InputError(f"n_points={self.n_points} is below the networks' minimum {need}")
         if not 0 <= self.pips_dropout < 1:
             raise InputError(f"pips_dropout must be in [0, 1), got {self.pips_dropout}")
+        if self.input_scale not in ("rms", "diagonal"):
+            raise InputError(f"input_scale must be 'rms' or 'diagonal', got {self.input_scale!r}")
+        if self.pool_points and self.pool_points < self.n_points:
+            raise InputError(
+                f"pool_points={self.pool_points} must be 0 or >= n_points={self.n_points}"
+            )
+        if not (0 <= self.occlusion_prob <= 1 and 0 < self.min_visible <= 1):
+            raise InputError("occlusion_prob must be in [0, 1] and min_visible in (0, 1]")
+        near, inside = self.query_mix
+        if near < 0 or inside < 0 or near + inside > 1:
+            raise InputError(f"query_mix must be 2 fractions >= 0 with sum <= 1, got {self.query_mix}")
+        if self.depth_noise < 0 or self.coord_weight < 0 or self.dense_near_sigma < 0:
+            raise InputError("depth_noise, coord_weight and dense_near_sigma must be >= 0")
         if not (self.prior_std > 0 and self.noise >= 0 and self.near_surface_sigma >= 0):
             raise InputError("prior_std must be > 0, noise and near_surface_sigma >= 0")
 
@@ -165,9 +216,24 @@ class RunConfig:
     def student_field(self) -> FieldConfig:
         """The student's field config: the teacher's sizes with the student's head
         and backbone."""
-        return self.field.replace(
+        changes: dict[str, Any] = dict(
             uncertainty=self.student_uncertainty, backbone=self.student_backbone
         )
+        if self.student_backbone != self.field.backbone and "vn" in (
+            self.student_backbone,
+            self.field.backbone,
+        ):
+            # vn widths are not the five conv layers of so3 / gcn3d: the other
+            # backbone gets its own default widths
+            changes["channels"] = field_preset("medium").channels
+        return self.field.replace(**changes)
+
+    def augment(self) -> CloudAugment | None:
+        """The per-step cloud augmentation of the field stages (``None`` without a
+        point pool)."""
+        if self.pool_points <= self.n_points:
+            return None
+        return CloudAugment(self.occlusion_prob, self.min_visible, self.depth_noise)
 
     def with_rgb(self, mode: str) -> RunConfig:
         """A copy with the RGB input ``mode`` and the field's ``rgb_dim`` set to match.
@@ -243,8 +309,9 @@ class RunConfig:
         for k in ("teacher", "sampler_train", "student"):
             if k in kw:
                 kw[k] = TrainerConfig(**kw[k])
-        if "categories" in kw:
-            kw["categories"] = tuple(kw["categories"])
+        for k in ("categories", "query_mix"):
+            if k in kw:
+                kw[k] = tuple(kw[k])
         return cls(**kw)
 
 
@@ -279,6 +346,48 @@ _SMALL = _TINY.replace(
     student=_trainer(1000, 20, 250),
 )
 
+def _cosine(steps: int, val_every: int = 0) -> TrainerConfig:
+    return TrainerConfig(
+        max_steps=steps,
+        lr=1e-3,
+        lr_schedule="cosine",
+        warmup_steps=50,
+        log_every=20,
+        ckpt_every=500,
+        ckpt_every_s=60.0,
+        val_every=val_every,
+    )
+
+
+# cpu: the best estimator this 2-core machine trains in its budget (docs/decisions.md,
+# "The cpu preset"): the vn field (exactly equivariant, no group loop), 384 points redrawn
+# every step from a pool of 768 with occlusion cut-outs and depth noise, three quarters
+# of the teacher's queries near or inside the object, the input divided by half the
+# category diagonal (not the occlusion-dependent RMS radius), a cosine schedule; data:
+# the `cpu` synthetic preset (24 shapes, 480 views per category).
+_CPU = RunConfig(
+    preset="cpu",
+    categories=("bottle", "laptop", "mug"),
+    n_points=384,
+    pool_points=768,
+    occlusion_prob=0.6,
+    min_visible=0.08,
+    depth_noise=0.008,
+    query_mix=(0.5, 0.25),
+    dense_near_sigma=0.05,
+    input_scale="diagonal",
+    field=field_preset("vn"),
+    sampler=sampler_preset("tiny", h=16, pgt_queries=16384),
+    teacher_queries=512,
+    student_queries=256,
+    batch_size=8,
+    sampler_batch=8,
+    sampler_warmup=75,
+    teacher=_cosine(3000, 500),
+    sampler_train=_trainer(300, 20, 100),
+    student=_cosine(2000, 500),
+)
+
 #: Named presets. ``tiny``: ``train all`` on the tiny synthetic data in <= 15 min on a
 #: 2-core CPU (one category, measured in docs/performance.md); ``small``: the same data,
 #: group I and more steps (about half an hour of ``train all`` here, and it learns pose);
@@ -304,12 +413,12 @@ RUN_PRESETS: dict[str, RunConfig] = {
     # comparison; at 2000 the dense student reached 19 deg (seed 0, docs/results.md).
     # Until session 5 "cpu" held what is now "medium": measured at ~20 CPU-hours of
     # ``train all`` on this machine, not the "few hours" a CPU preset promises.
-    "cpu": _SMALL.replace(preset="cpu", student=_trainer(2000, 20, 250)),
+    "cpu": _CPU,
     "medium": RunConfig(
         preset="medium",
         categories=("bottle", "laptop", "mug"),
         n_points=512,
-        field=field_preset("cpu"),
+        field=field_preset("medium"),
         sampler=sampler_preset("cpu"),
         teacher_queries=2048,
         student_queries=512,

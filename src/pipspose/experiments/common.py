@@ -83,7 +83,7 @@ log = logging.getLogger(__name__)
 #: Synthetic data preset of each run preset (tiny data for the tiny runs, the full
 #: ShapeNet-C-style benchmark otherwise).
 SYNTH_PRESET = {
-    "tiny": "tiny", "small": "tiny", "cpu": "tiny", "medium": "default", "paper": "default"
+    "tiny": "tiny", "small": "tiny", "cpu": "cpu", "medium": "default", "paper": "default"
 }  # fmt: skip
 
 #: RunConfig keys that only pick the student stage folder (``student_stage_name``), so

@@ -47,6 +47,7 @@ from pipspose.nn.propagation import (
     interpolate,
 )
 from pipspose.nn.so3_conv import SO3GraphConv, SO3SurfaceConv
+from pipspose.nn.vn_edge import VNEdgeEncoder
 from pipspose.nn.vn import VNBatchNorm, VNInvariant, vn_max_pool
 
 __all__ = [
@@ -82,12 +83,16 @@ class EncoderLevels(NamedTuple):
     """Per level ``(B, C_l, 3, N_l)`` (so3) or ``(B, C_l, N_l)`` (gcn3d)."""
 
 
-def normalize_input(points: torch.Tensor, queries: torch.Tensor) -> NormalizedInput:
-    """Centre both sets at the cloud mean and scale them by the cloud's RMS radius.
+def normalize_input(
+    points: torch.Tensor, queries: torch.Tensor, scale: float = 0.0
+) -> NormalizedInput:
+    """Centre both sets at the cloud mean and scale them by the cloud's RMS radius (or
+    by a fixed ``scale`` in metres when it is > 0).
 
     Args:
         points: ``(B, N, 3)``.
         queries: ``(B, Q, 3)``.
+        scale: 0 (the RMS radius) or a fixed length.
     Returns:
         :class:`NormalizedInput`.
 
@@ -98,6 +103,9 @@ def normalize_input(points: torch.Tensor, queries: torch.Tensor) -> NormalizedIn
     """
     center = points.mean(dim=1, keepdim=True)
     centred = points - center
+    if scale > 0:
+        radius = torch.full_like(centred[:, :1, :1], float(scale))
+        return NormalizedInput(centred / radius, (queries - center) / radius, center, radius)
     radius = centred.square().sum(-1).mean(-1)[:, None, None].sqrt()
     tiny = torch.finfo(points.dtype).eps * (1.0 + center.abs().amax(dim=(1, 2), keepdim=True))
     if bool((radius <= tiny).any()):
@@ -214,12 +222,22 @@ class ImplicitField(nn.Module):
         hidden = cfg.prop_channels
         self.encoder: nn.Module
         self.propagation: nn.Module
-        if cfg.backbone == "so3":
+        self.invariant: nn.Module
+        if cfg.backbone == "vn":
+            self.encoder = VNEdgeEncoder(cfg.channels[:-1], cfg.channels[-1], cfg.neighbors)
+            self.propagation = VNFeaturePropagation(
+                (cfg.channels[-1],), hidden, cfg.prop_neighbors, cfg.vn_batch_norm
+            )
+            self.invariant = VNInvariant(
+                hidden[-1], normalize_frame=True, batch_norm=cfg.vn_batch_norm
+            )
+            inv_channels = 3 * hidden[-1]
+        elif cfg.backbone == "so3":
             self.encoder = SO3Encoder(cfg)
             self.propagation = VNFeaturePropagation(
                 self.encoder.out_channels, hidden, cfg.prop_neighbors, cfg.vn_batch_norm
             )
-            self.invariant: nn.Module = VNInvariant(
+            self.invariant = VNInvariant(
                 hidden[-1], normalize_frame=True, batch_norm=cfg.vn_batch_norm
             )
             inv_channels = 3 * hidden[-1]
@@ -282,7 +300,10 @@ class ImplicitField(nn.Module):
                 raise InputError("rgb_feats contains NaN or infinite values")
 
     def encode(self, points: torch.Tensor) -> EncoderLevels:
-        """Encoder levels of an already normalised cloud ``(B, N, 3)``."""
+        """Encoder levels of an already normalised cloud ``(B, N, 3)`` (the ``vn``
+        backbone has one level: the points and their edge-conv features)."""
+        if self.cfg.backbone == "vn":
+            return EncoderLevels((points,), (self.encoder(points).point_features,))
         return EncoderLevels(*self.encoder(points))
 
     def forward(
@@ -316,7 +337,7 @@ class ImplicitField(nn.Module):
         # Centre in the inputs' precision, then cast: a float32 cloud 1 m from the camera
         # is quantised at ~6e-8 m, coarse next to mm point spacing, and the centred
         # coordinates of float64 inputs keep the kNN/FPS decisions stable under rotation.
-        norm = normalize_input(points, queries)
+        norm = normalize_input(points, queries, self.cfg.input_scale)
         dtype = next(self.parameters()).dtype
         levels = self.encode(norm.points.to(dtype))
         prop = self.propagation(norm.queries.to(dtype), levels.points, levels.features)

@@ -105,10 +105,10 @@ def vn_leaky_relu(x: torch.Tensor, direction: torch.Tensor, negative_slope: floa
         )
     dot = (x * direction).sum(2, keepdim=True)
     d_sq = (direction * direction).sum(2, keepdim=True)
-    projected = x - (dot / (d_sq + EPS)) * direction
-    positive = dot >= 0
-    relu = torch.where(positive, x, projected)
-    return negative_slope * x + (1.0 - negative_slope) * relu
+    # a x + (1 - a) relu(x) = x - (1 - a) min(<x, d>, 0) / |d|^2 d: the same numbers with
+    # one full-size product instead of four (the edge convolutions' hot loop)
+    coef = dot.clamp_max(0.0) * ((1.0 - negative_slope) / (d_sq + EPS))
+    return x - coef * direction
 
 
 def vn_max_pool(x: torch.Tensor, direction: torch.Tensor) -> torch.Tensor:

@@ -30,6 +30,7 @@ from pipspose.data.types import Sample
 from pipspose.errors import DataFormatError, InputError
 from pipspose.geometry.symmetry import NOCS_CLASS_IDS
 from pipspose.nn.colour import rgb_input_dim, sample_colour_features
+from pipspose.nn.pointops import farthest_point_sampling
 
 __all__ = [
     "DEFAULT_SYM_STEPS",
@@ -71,6 +72,9 @@ class TrainingSet:
         point_feats: ``(S, N, C)`` float32 per-point RGB features the field fuses
             (``RunConfig.rgb = "colour"``: :func:`pipspose.nn.colour.colour_features`
             of each point's pixel), or ``None`` (geometry only).
+        pool: ``(S, P, 3)`` a larger set of each object's observed points (``P >= N``)
+            that the field stages redraw ``N`` points from every step
+            (:mod:`pipspose.training.augment`), or ``None`` (the fixed ``points``).
     """
 
     points: torch.Tensor
@@ -85,6 +89,7 @@ class TrainingSet:
     category: str = ""
     diagonal: float = float("nan")
     point_feats: torch.Tensor | None = None
+    pool: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         S = self.points.shape[0]
@@ -121,6 +126,15 @@ class TrainingSet:
             raise InputError(
                 f"TrainingSet.point_feats must have shape ({S}, {self.num_points}, C), got {got}"
             )
+        pool = self.pool
+        if pool is not None and (
+            not isinstance(pool, torch.Tensor)
+            or pool.dim() != 3
+            or pool.shape[0] != S
+            or pool.shape[2] != 3
+        ):
+            got = tuple(pool.shape) if isinstance(pool, torch.Tensor) else type(pool).__name__
+            raise InputError(f"TrainingSet.pool must have shape ({S}, P, 3), got {got}")
         if len(self.sources) != S:
             raise InputError(f"TrainingSet.sources must have {S} entries, got {len(self.sources)}")
 
@@ -205,6 +219,7 @@ def training_set_from_samples(
     sym_steps: int = DEFAULT_SYM_STEPS,
     side_factor: float = 2.0,
     rgb: str = "none",
+    n_points: int | None = None,
 ) -> TrainingSet:
     """Stack loader samples of one category into a :class:`TrainingSet`.
 
@@ -216,6 +231,9 @@ def training_set_from_samples(
         side_factor: grid side as a multiple of the diagonal (DESIGN.md: 2).
         rgb: ``"none"`` or ``"colour"`` (:attr:`TrainingSet.point_feats` from each
             sample's ``colors``; a sample without them is an error naming it).
+        n_points: ``N`` when the samples hold a larger pool: ``points`` are then the
+            pool's ``N`` farthest-point samples and :attr:`TrainingSet.pool` the pool
+            (``None``: the samples' points, no pool).
     """
     if not samples:
         raise InputError(f"no samples of category {category!r} to build a training set from")
@@ -228,6 +246,13 @@ def training_set_from_samples(
         return torch.as_tensor(np.stack([get(smp) for smp in samples]), dtype=f32)  # type: ignore[operator]
 
     points = stack(lambda smp: smp.points)
+    pool = None
+    if n_points is not None and n_points < points.shape[1]:
+        if rgb_input_dim(rgb) > 0:
+            raise InputError("a point pool (pool_points > n_points) needs rgb='none'")
+        pool = points
+        idx = farthest_point_sampling(pool, n_points)
+        points = torch.gather(pool, 1, idx[..., None].expand(-1, -1, 3))
     s = torch.tensor([float(smp.scale) for smp in samples], dtype=f32)
     if diagonal is not None and not (np.isfinite(diagonal) and diagonal > 0):
         raise InputError(f"diagonal must be a positive number of metres, got {diagonal!r}")
@@ -246,6 +271,7 @@ def training_set_from_samples(
         category=category,
         diagonal=float("nan") if diagonal is None else float(diagonal),
         point_feats=feats,
+        pool=pool,
     )
 
 
@@ -333,6 +359,7 @@ def load_training_set(
     sym_steps: int = DEFAULT_SYM_STEPS,
     progress: bool = False,
     rgb: str = "none",
+    pool_points: int = 0,
 ) -> TrainingSet:
     """Every instance of one category (NOCS) or object (BOP) of a split, in memory.
 
@@ -349,6 +376,8 @@ def load_training_set(
             (``nocs``) or each object's own (``bop``). Pass the training set's
             :attr:`TrainingSet.diagonal` when loading a test split.
         rgb: the run's RGB input (``"none"`` | ``"colour"``, :mod:`pipspose.nn.colour`).
+        pool_points: ``P > N`` also keeps a pool of ``P`` points per object
+            (:attr:`TrainingSet.pool`); 0: none.
     Returns:
         :class:`TrainingSet` with ``points (S, N, 3)``.
     """
@@ -358,14 +387,17 @@ def load_training_set(
     if isinstance(n_points, bool) or not isinstance(n_points, int) or n_points < 1:
         raise InputError(f"n_points must be a positive int, got {n_points!r}")
     seed = int(torch.randint(0, 2**31 - 1, (1,), generator=generator))
+    n_load = max(n_points, pool_points)
     if fmt == "nocs":
-        samples, where = _nocs_samples(data_dir, split, category, n_points, seed, progress)
+        samples, where = _nocs_samples(data_dir, split, category, n_load, seed, progress)
         if diagonal is None:
             diagonal = float(np.mean([smp.scale for smp in samples]))
     elif fmt == "bop":
-        samples, where = _bop_samples(data_dir, split, category, n_points, seed, progress)
+        samples, where = _bop_samples(data_dir, split, category, n_load, seed, progress)
         category = f"obj_{int(category.removeprefix('obj_')):06d}"
     else:
         raise InputError(f"fmt must be 'nocs' or 'bop', got {fmt!r}")
     log.info("%s: %d objects of %s, N=%d", where, len(samples), category, n_points)
-    return training_set_from_samples(samples, category, diagonal, sym_steps, rgb=rgb)
+    return training_set_from_samples(
+        samples, category, diagonal, sym_steps, rgb=rgb, n_points=n_points
+    )

@@ -29,6 +29,7 @@ target, as NOCS training does for symmetric categories.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -50,7 +51,9 @@ from pipspose.models.field import ImplicitField
 from pipspose.models.heads import covariance_factors
 from pipspose.nn.colour import rgb_input_dim
 from pipspose.training.checkpoint import load_checkpoint
+from pipspose.training.augment import CloudAugment, augment_clouds
 from pipspose.training.data import TrainingSet
+from pipspose.training.validation import validation_metrics
 
 __all__ = [
     "STRATEGIES",
@@ -175,6 +178,7 @@ def field_loss(
     uncertainty: str,
     prior_std: float = DEFAULT_PRIOR_STD,
     rgb_feats: torch.Tensor | None = None,
+    coord_weight: float = 0.0,
 ) -> dict[str, torch.Tensor]:
     """Loss of a field on one batch: ``{"loss", "coord_mse", "trace"}`` scalars.
 
@@ -183,6 +187,7 @@ def field_loss(
         sym_rotations: ``(B or 1, M, 3, 3)``.
         uncertainty: ``"none"`` | ``"anisotropic"`` | ``"scalar"`` (the field's head).
         rgb_feats: ``(B, N, C)`` per-point RGB features for a field with ``rgb_dim = C``.
+        coord_weight: weight of the coordinate MSE added to an uncertainty loss.
     """
     out = model(points, queries) if rgb_feats is None else model(points, queries, rgb_feats)
     tgt = symmetric_target(out.coords, target, sym_rotations)
@@ -203,6 +208,8 @@ def field_loss(
         logs["trace"] = (3 * out.sigma**2).mean().detach()
     else:
         raise InputError(f"uncertainty must be none|anisotropic|scalar, got {uncertainty!r}")
+    if coord_weight > 0 and uncertainty != "none":
+        loss = loss + coord_weight * mse
     return {"loss": loss, **logs}
 
 
@@ -229,6 +236,21 @@ class FieldStage:
         device: where batches are put.
         rgb: the RGB input (``"none"`` | ``"colour"``); ``"colour"`` needs
             ``data.point_feats`` and a field with ``rgb_dim = 3``.
+        augment: redraw each object's ``N`` points from ``data.pool`` every step with
+            these cut-outs and noise (:mod:`pipspose.training.augment`); ``None``: the
+            fixed points.
+        query_mix: ``(near, inside)`` fractions of the ``dense`` queries drawn near the
+            observed surface (offsets ``N(0, (dense_near_sigma * diagonal)^2)``) and
+            uniformly inside the object's box; the rest stay uniform in the cube.
+            ``(0, 0)``: the paper's uniform cube.
+        dense_near_sigma: std of the near-surface dense queries, fraction of the diagonal.
+        coord_weight: weight of an extra coordinate MSE added to the uncertainty loss
+            (Eq. adv2 down-weights the points it finds uncertain; the MSE keeps every
+            point's coordinate error pulling). 0: the loss alone.
+        val_data: validation objects per split name; with the trainer's ``val_every``
+            the stage logs each split's ``coord_rms`` at the observed points and a quick
+            pose (:func:`~pipspose.training.validation.validation_metrics`), and the
+            overall ``coord_rms``.
     """
 
     data: TrainingSet
@@ -245,8 +267,20 @@ class FieldStage:
     pips: PipsQueryCache | None = None
     device: torch.device = field(default_factory=lambda: torch.device("cpu"))
     rgb: str = "none"
+    augment: CloudAugment | None = None
+    query_mix: tuple[float, float] = (0.0, 0.0)
+    dense_near_sigma: float = 0.05
+    coord_weight: float = 0.0
+    val_data: dict[str, TrainingSet] | None = None
 
     def __post_init__(self) -> None:
+        if self.augment is not None and self.data.pool is None:
+            raise InputError("augment needs a training set with a point pool (pool_points > N)")
+        near, inside = (float(v) for v in self.query_mix)
+        if near < 0 or inside < 0 or near + inside > 1:
+            raise InputError(f"query_mix fractions must be >= 0 with sum <= 1, got {self.query_mix}")
+        if self.coord_weight < 0 or self.dense_near_sigma < 0:
+            raise InputError("coord_weight and dense_near_sigma must be >= 0")
         dim = rgb_input_dim(self.rgb)
         have = None if self.data.point_feats is None else int(self.data.point_feats.shape[2])
         if self.field_cfg.rgb_dim != dim or (have or 0) != dim:
@@ -281,15 +315,46 @@ class FieldStage:
     def build_model(self) -> torch.nn.Module:
         return ImplicitField(self.field_cfg)
 
+    def _new_settings(self) -> dict[str, Any]:
+        """Settings added after checkpoints were first written, only where they differ
+        from their defaults (so older checkpoints still resume)."""
+        out: dict[str, Any] = {}
+        if self.augment is not None:
+            out["augment"] = dataclasses.asdict(self.augment)
+        if tuple(self.query_mix) != (0.0, 0.0):
+            out["query_mix"] = [float(v) for v in self.query_mix]
+            out["dense_near_sigma"] = self.dense_near_sigma
+        if self.coord_weight:
+            out["coord_weight"] = self.coord_weight
+        return out
+
     def _queries(
         self, d: TrainingSet, idx: torch.Tensor, generator: torch.Generator
     ) -> tuple[torch.Tensor, torch.Tensor]:
         diag = d.grid_side / 2  # (B,)
         if self.strategy == "dense":
-            qs = dense_cube_queries(
-                d.points, d.R, d.t, d.s, generator, self.num_queries, diagonal=diag
-            )
-            return qs.points, qs.canonical
+            near, inside = (float(v) for v in self.query_mix)
+            n_near = int(round(near * self.num_queries))
+            n_in = int(round(inside * self.num_queries))
+            n_cube = self.num_queries - n_near - n_in
+            parts = []
+            if n_cube > 0:
+                qs = dense_cube_queries(d.points, d.R, d.t, d.s, generator, n_cube, diagonal=diag)
+                parts.append(qs.points)
+            if n_near > 0:
+                surf = d.points if d.pool is None else d.pool
+                pick = torch.randint(0, surf.shape[1], (len(idx), n_near), generator=generator)
+                base = torch.gather(surf, 1, pick[..., None].expand(-1, -1, 3))
+                off = torch.randn(base.shape, generator=generator) * self.dense_near_sigma
+                parts.append(base + off * diag[:, None, None])
+            if n_in > 0:
+                # uniform in the object's box, canonical frame -> camera frame
+                u = torch.rand(len(idx), n_in, 3, generator=generator) - 0.5
+                box = u * (d.size / d.s[:, None])[:, None, :]
+                cam = d.s[:, None, None] * box @ d.R.transpose(1, 2) + d.t[:, None, :]
+                parts.append(cam)
+            q = torch.cat(parts, dim=1)
+            return q, canonical_coordinates(q, d.R, d.t, d.s)
         if self.strategy == "near_surface":
             sigma = self.near_surface_sigma * float(diag.mean())
             qs = near_surface_queries(d.points, d.R, d.t, d.s, generator, self.num_queries, sigma)
@@ -329,6 +394,9 @@ class FieldStage:
         d = self.data.index(idx)
         queries, target = self._queries(d, idx, generator)
         points = d.points
+        if self.augment is not None:
+            assert d.pool is not None
+            points = augment_clouds(d.pool, self.data.num_points, generator, self.augment)
         if self.rotation_augment:
             # Rotating the whole camera frame leaves the canonical targets unchanged.
             rot = random_rotations(len(idx), generator, dtype=points.dtype)
@@ -359,7 +427,23 @@ class FieldStage:
             self.field_cfg.uncertainty,
             self.prior_std,
             batch.get("rgb"),
+            self.coord_weight,
         )
+
+    def validate(self, model: torch.nn.Module) -> dict[str, float]:
+        """:func:`~pipspose.training.validation.validation_metrics` of ``model`` on
+        :attr:`val_data` (``{}`` without it)."""
+        if not self.val_data:
+            return {}
+        out: dict[str, float] = {}
+        sq, n = 0.0, 0
+        for split, data in self.val_data.items():
+            vals = validation_metrics(model, data, self.device)
+            out.update({f"{split}/{k}": v for k, v in vals.items()})
+            sq += vals["coord_rms"] ** 2 * len(data)
+            n += len(data)
+        out["coord_rms"] = (sq / max(n, 1)) ** 0.5
+        return out
 
     def config_dict(self) -> dict[str, Any]:
         """Everything that must match to resume, and what :func:`load_field` needs."""
@@ -377,6 +461,7 @@ class FieldStage:
             "near_surface_sigma": self.near_surface_sigma,
             "rotation_augment": self.rotation_augment,
             "pips_dropout": self.pips_dropout,
+            **self._new_settings(),
             "data": {
                 "category": d.category,
                 "num_objects": len(d),

@@ -25,7 +25,7 @@ from typing import Any, Protocol
 import torch
 from tqdm import tqdm
 
-from pipspose.errors import PipsposeError
+from pipspose.errors import InputError, PipsposeError
 from pipspose.training.checkpoint import (
     capture_rng_state,
     load_checkpoint,
@@ -69,6 +69,43 @@ class TrainerConfig:
     """Show a progress bar (rank 0 only)."""
     tensorboard: bool = True
     """Write TensorBoard event files beside the CSV log."""
+    lr_schedule: str = "constant"
+    """``"constant"`` or ``"cosine"`` (from ``lr`` down to ``min_lr_ratio * lr`` at
+    ``max_steps``). A pure function of the step, so a resumed run gets the same rates."""
+    warmup_steps: int = 0
+    """Linear learning-rate warm-up from ``lr / warmup_steps`` over the first steps."""
+    min_lr_ratio: float = 0.05
+    """Final learning rate of the cosine schedule, as a fraction of ``lr``."""
+    ckpt_every_s: float = 0.0
+    """Also write a checkpoint when this many seconds of wall clock passed since the
+    last one (0: by step count only), so an interrupt loses at most this much work."""
+    val_every: int = 0
+    """Run the stage's ``validate(model)`` (when it has one) every this many steps and
+    at the end, logging its values as ``val/<name>`` (0: never)."""
+
+    def __post_init__(self) -> None:
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise InputError(
+                f"lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}"
+            )
+        if self.warmup_steps < 0 or self.ckpt_every_s < 0 or self.val_every < 0:
+            raise InputError("warmup_steps, ckpt_every_s and val_every must be >= 0")
+
+    def lr_at(self, step: int) -> float:
+        """The learning rate of optimiser step ``step`` (0-based).
+
+        >>> cfg = TrainerConfig(max_steps=100, lr=1.0, lr_schedule="cosine", warmup_steps=10)
+        >>> cfg.lr_at(0), round(cfg.lr_at(10), 3), round(cfg.lr_at(99), 3)
+        (0.1, 1.0, 0.05)
+        """
+        scale = 1.0
+        if self.warmup_steps > 0 and step < self.warmup_steps:
+            scale = (step + 1) / self.warmup_steps
+        elif self.lr_schedule == "cosine":
+            span = max(self.max_steps - 1 - self.warmup_steps, 1)
+            frac = min(max(step - self.warmup_steps, 0) / span, 1.0)
+            scale = self.min_lr_ratio + (1 - self.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * frac))
+        return self.lr * scale
 
 
 class Stage(Protocol):
@@ -193,6 +230,9 @@ def train(
         barrier(info)
 
     t0 = time.perf_counter()
+    cpu0 = time.process_time()
+    last_ckpt_t = t0
+    validate = getattr(stage, "validate", None)
     last: dict[str, float] = {}
     bar = tqdm(
         total=cfg.max_steps,
@@ -220,6 +260,8 @@ def train(
                     f"{_last_ckpt_step(start, step, cfg)}) is kept; lower the learning rate or "
                     "check the data"
                 )
+            for group in opt.param_groups:
+                group["lr"] = cfg.lr_at(step)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             gnorm = torch.nn.utils.clip_grad_norm_(
@@ -237,14 +279,40 @@ def train(
             if done % cfg.log_every == 0 or done == cfg.max_steps:
                 last = {k: float(all_reduce_mean(v.detach(), info)) for k, v in losses.items()}
                 last["steps_per_s"] = (done - start) / max(time.perf_counter() - t0, 1e-9)
+                last["lr"] = cfg.lr_at(step)
+                last["cpu_s"] = time.process_time() - cpu0
                 if logger is not None:
                     logger.write(done, last)
                 if on_step is not None:
                     on_step(done, last)
                 bar.set_postfix(loss=f"{last['loss']:.4g}", it_s=f"{last['steps_per_s']:.2f}")
             bar.update(1)
-            if done % cfg.ckpt_every == 0 or done == cfg.max_steps:
+            if (
+                validate is not None
+                and cfg.val_every > 0
+                and (done % cfg.val_every == 0 or done == cfg.max_steps)
+            ):
+                ddp_model.eval()
+                with torch.no_grad():
+                    vals_v = validate(unwrap_model(model))
+                ddp_model.train()
+                row = {f"val/{k}": float(v) for k, v in vals_v.items()}
+                row["cpu_s"] = time.process_time() - cpu0
+                if logger is not None:
+                    logger.write(done, row)
+                if info.is_main:
+                    log.info("%s step %d: %s", stage.name, done, row)
+            now = time.perf_counter()
+            # by wall clock only in one process: ranks' clocks differ, and every rank
+            # must reach the checkpoint's barrier at the same step
+            timed = (
+                info.world_size == 1
+                and cfg.ckpt_every_s > 0
+                and now - last_ckpt_t >= cfg.ckpt_every_s
+            )
+            if done % cfg.ckpt_every == 0 or done == cfg.max_steps or timed:
                 checkpoint(done, last)
+                last_ckpt_t = time.perf_counter()
     finally:
         bar.close()
         if logger is not None:

@@ -65,6 +65,10 @@ PRESETS: dict[str, SynthPreset] = {
     # tiny: 160x120 keeps a frame at ~10-30 ms; 3 categories x 120 train frames of 6
     # shapes each (40 views of 4 shapes let the field memorise them), 15 per test.
     "tiny": SynthPreset("tiny", ("bottle", "laptop", "mug"), _frames(360, 15), instances=6),
+    # cpu: the data of the ``cpu`` run preset: tiny's categories and image size with 4x
+    # the training shapes and 4x the views (learning curves: with 6 shapes the field's
+    # novel-shape error stayed far above its holdout error), 60 frames per test split.
+    "cpu": SynthPreset("cpu", ("bottle", "laptop", "mug"), _frames(1440, 60), instances=24),
     "default": SynthPreset(
         "default",
         shapes.CATEGORIES,

@@ -1,0 +1,103 @@
+"""Per-step augmentation of the observed clouds: what the test splits shift.
+
+Each training object keeps a *pool* of observed points (``TrainingSet.pool``, more than
+the ``N`` the field reads). Every step draws a fresh cloud from it:
+
+1. **occlusion cut-out** (probability ``occlusion_prob``): a random direction ``u``
+   across the line of sight, the points whose projection on ``u`` is largest are
+   dropped, keeping a fraction log-uniform in ``[min_visible, 1]`` (an occluder sliding
+   in from the side, as in the high-occlusion split, whose objects keep ~15 % of an
+   unoccluded view's pixels: log-uniform puts a third of the cuts below 25 %);
+2. **depth noise**: every point moves along its ray by ``N(0, sigma^2)``, ``sigma``
+   uniform in ``[0, depth_noise]`` metres per object (the noise split's 2.5-8 mm);
+3. **resampling**: ``N`` of the kept points at random (with replacement when fewer are
+   left), so a point set is never seen twice.
+
+Everything is a pure function of the step's generator. Shapes: pool ``(B, P, 3)``,
+output ``(B, N, 3)``, camera frame, metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from pipspose.errors import InputError
+
+__all__ = ["CloudAugment", "augment_clouds"]
+
+
+@dataclass(frozen=True)
+class CloudAugment:
+    """Settings of :func:`augment_clouds` (all off: plain resampling)."""
+
+    occlusion_prob: float = 0.0
+    """Probability of an occlusion cut-out per object and step."""
+    min_visible: float = 0.1
+    """Smallest fraction of the pool a cut-out keeps."""
+    depth_noise: float = 0.0
+    """Largest depth-noise standard deviation, metres."""
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.occlusion_prob <= 1:
+            raise InputError(f"occlusion_prob must be in [0, 1], got {self.occlusion_prob}")
+        if not 0 < self.min_visible <= 1:
+            raise InputError(f"min_visible must be in (0, 1], got {self.min_visible}")
+        if not self.depth_noise >= 0:
+            raise InputError(f"depth_noise must be >= 0 metres, got {self.depth_noise}")
+
+
+def augment_clouds(
+    pool: torch.Tensor, n: int, generator: torch.Generator, cfg: CloudAugment
+) -> torch.Tensor:
+    """A fresh cloud of ``n`` points per object from its pool.
+
+    Args:
+        pool: ``(B, P, 3)`` observed points, camera frame (the camera at the origin).
+        n: ``N`` points per output cloud.
+        generator: the step's generator.
+        cfg: :class:`CloudAugment`.
+    Returns:
+        ``(B, N, 3)``.
+
+    >>> g = torch.Generator().manual_seed(0)
+    >>> pool = torch.randn(2, 100, 3) * 0.1 + torch.tensor([0.0, 0.0, 1.5])
+    >>> augment_clouds(pool, 40, g, CloudAugment(occlusion_prob=1.0)).shape
+    torch.Size([2, 40, 3])
+    """
+    if pool.dim() != 3 or pool.shape[-1] != 3 or pool.shape[1] < 1:
+        raise InputError(f"pool must have shape (B, P>=1, 3), got {tuple(pool.shape)}")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise InputError(f"n must be a positive int, got {n!r}")
+    B, P, _ = pool.shape
+    dtype = pool.dtype
+    keep = torch.full((B,), P, dtype=torch.int64)
+    order = torch.arange(P).expand(B, P)
+    if cfg.occlusion_prob > 0:
+        ray = pool.mean(1)
+        ray = ray / ray.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        u = torch.randn(B, 3, generator=generator, dtype=dtype)
+        u = u - (u * ray).sum(-1, keepdim=True) * ray  # across the line of sight
+        u = u / u.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        proj = (pool * u[:, None]).sum(-1)  # (B, P)
+        order = proj.argsort(dim=1)  # smallest first: the cut removes the far end
+        frac = cfg.min_visible ** torch.rand(B, generator=generator, dtype=dtype)
+        cut = torch.rand(B, generator=generator) < cfg.occlusion_prob
+        kept = (frac * P).ceil().to(torch.int64).clamp(1, P)
+        keep = torch.where(cut, kept, keep)
+    # n random ranks below each object's kept count, then the points of those ranks
+    u01 = torch.rand(B, n, generator=generator, dtype=torch.float64)
+    rank = (u01 * keep[:, None]).floor().to(torch.int64).clamp_max(P - 1)
+    if int(keep.min()) >= n:  # without replacement where enough points are left
+        score = torch.rand(B, P, generator=generator)
+        score = score.masked_fill(torch.arange(P)[None] >= keep[:, None], 2.0)
+        rank = score.topk(n, dim=1, largest=False).indices
+    idx = torch.gather(order, 1, rank)
+    out = torch.gather(pool, 1, idx[..., None].expand(-1, -1, 3))
+    if cfg.depth_noise > 0:
+        sigma = cfg.depth_noise * torch.rand(B, 1, generator=generator, dtype=dtype)
+        eps = torch.randn(B, n, generator=generator, dtype=dtype) * sigma
+        dirs = out / out.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        out = out + eps[..., None] * dirs
+    return out
