@@ -109,3 +109,37 @@ def test_mean_shape_is_the_mean_parameter_mesh(generator: torch.Generator) -> No
     np.testing.assert_array_equal(m.vertices, ref.vertices)
     novel = shapes.make_shape("bottle", shapes.sample_params("bottle", "novel", generator))
     assert shapes.chamfer_distance(novel, m, 1000, generator) > 0.0
+
+
+@pytest.mark.parametrize("split", ["train", "novel"])
+def test_laptop_screen_faces_the_user_and_the_lid_is_thinner(
+    split: str, generator: torch.Generator
+) -> None:
+    p = shapes.sample_params("laptop", split, generator)
+    m = shapes.make_laptop(p)  # before normalisation: the base is 1 wide
+    a = np.radians(p["open_angle"])
+    screen = np.array([0.0, -np.cos(a), np.sin(a)])  # the lid's inner-face normal
+
+    def levels(normal: np.ndarray, where: np.ndarray | None = None) -> np.ndarray:
+        """Offsets along ``normal`` of the planes of the faces facing ``normal``."""
+        sel = m.face_normals @ normal > 1 - 1e-6
+        if where is not None:
+            sel &= where
+        return np.unique(np.round(m.triangles_center[sel] @ normal, 6))
+
+    assert screen[2] > 0  # opened, the inner face looks towards the user (+z)
+    # The inner face has the bezel and the recessed screen, the back of the lid one plane.
+    assert len(levels(screen)) == 2 and len(levels(-screen)) == 1
+    lid = levels(screen).max() + levels(-screen)[0]
+    # The top of the base (away from the hinge): deck, keyboard and trackpad recesses.
+    front = m.triangles_center[:, 2] > -p["depth"] / 2 + 2 * p["base_thickness"]
+    top, bottom = levels(np.array([0.0, 1.0, 0.0]), front), levels(np.array([0.0, -1.0, 0.0]))
+    assert len(top) == 3 and len(bottom) == 1
+    base = top.max() + bottom[0]
+    assert lid == pytest.approx(p["screen_thickness"], abs=1e-5)
+    assert base == pytest.approx(p["base_thickness"], abs=1e-5)
+    assert lid < 0.45 * base
+    # Leaning back, the top edge of the lid is the highest, behind the base.
+    if p["open_angle"] > 100:
+        highest = m.vertices[m.vertices[:, 1] > m.bounds[1, 1] - 1e-6]
+        assert highest[:, 2].max() < -p["depth"] / 2

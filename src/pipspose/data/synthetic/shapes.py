@@ -78,8 +78,10 @@ SHAPE_PARAMS: dict[str, dict[str, ParamRange]] = {
     },
     "laptop": {
         "depth": ParamRange((0.6, 0.75), (0.45, 0.9)),
-        "base_thickness": ParamRange((0.03, 0.05), (0.015, 0.09)),
-        "screen_thickness": ParamRange((0.015, 0.03), (0.008, 0.05)),
+        # The lid is at least 0.02 thinner than the base: the half turn that swaps them
+        # must not align the laptop with itself (self_alignment.py measures it).
+        "base_thickness": ParamRange((0.05, 0.065), (0.045, 0.09)),
+        "screen_thickness": ParamRange((0.01, 0.016), (0.006, 0.018)),
         "open_angle": ParamRange((95.0, 125.0), (60.0, 170.0)),
     },
     "mug": {
@@ -186,10 +188,28 @@ def make_bowl(params: dict[str, float]) -> trimesh.Trimesh:
 
 
 def make_can(params: dict[str, float]) -> trimesh.Trimesh:
-    """Can: a cylinder of radius 1 with bevelled rims."""
+    """Can: a cylinder of radius 1 whose two ends differ, as a drinks can's do. The
+    bottom tapers in to a stand ring of radius ``1 - 4 bevel`` over a height of
+    ``5 bevel`` and is domed inwards by 0.4; the top necks in to a rim of radius 0.84
+    around a lid recessed by 0.12 (turned upside down, the can does not fit itself)."""
     _check_params("can", params)
     h, b = params["height"], params["bevel"]
-    return _revolve([(0, 0), (1 - b, 0), (1, 1.5 * b), (1, h - 1.5 * b), (1 - b, h), (0, h)])
+    stand, rise = 1 - 4 * b, 5 * b
+    return _revolve(
+        [
+            (0, 0.4),  # the dome's apex
+            (0.6 * stand, 0.24),
+            (stand - 0.04, 0.02),
+            (stand, 0),
+            (1, rise),
+            (1, h - 0.35),
+            (0.84, h - 0.05),
+            (0.84, h),  # the rim
+            (0.8, h),
+            (0.79, h - 0.12),  # the recessed lid
+            (0, h - 0.12),
+        ]
+    )
 
 
 def make_mug(params: dict[str, float]) -> trimesh.Trimesh:
@@ -209,20 +229,53 @@ def make_mug(params: dict[str, float]) -> trimesh.Trimesh:
     return mesh
 
 
+def _rounded_rect(x: float, z0: float, z1: float, r: float) -> np.ndarray:
+    """``(16, 2)`` outline ``(x, z)`` of the rectangle ``[-x, x] x [z0, z1]`` with its
+    corners rounded by ``r`` (four points per quarter circle)."""
+    a = np.linspace(0.0, np.pi / 2, 4)
+    arc = r * np.stack([np.cos(a), np.sin(a)], axis=1)
+    corners = [(x - r, z1 - r, 1, 1), (-x + r, z1 - r, -1, 1), (-x + r, z0 + r, -1, -1)]
+    corners.append((x - r, z0 + r, 1, -1))
+    return np.concatenate([np.array([cx, cz]) + arc * [sx, sz] for cx, cz, sx, sz in corners])
+
+
+def _prism(outline: np.ndarray, y0: float, y1: float) -> trimesh.Trimesh:
+    """The solid ``y0 <= y <= y1`` over a convex ``(P, 2)`` ``(x, z)`` outline."""
+    n = len(outline)
+    lo = np.column_stack([outline[:, 0], np.full(n, y0), outline[:, 1]])
+    hi = np.column_stack([outline[:, 0], np.full(n, y1), outline[:, 1]])
+    return trimesh.convex.convex_hull(np.concatenate([lo, hi]))
+
+
 def make_laptop(params: dict[str, float]) -> trimesh.Trimesh:
-    """Laptop: a base slab of width 1 and a screen slab hinged at its back edge, opened
-    by ``open_angle`` degrees (the screen faces +z)."""
+    """Laptop: a base of width 1 with rounded corners, a keyboard and a trackpad recessed
+    into its top; a hinge barrel along x at its back edge; a lid much thinner than the
+    base, turned about the hinge axis by ``open_angle`` degrees, whose inner face (the
+    screen, recessed inside a bezel with a wider chin) faces +z.
+
+    No rotation but the identity maps it onto itself: the half turn that swaps base and
+    lid leaves every face of each off by half the difference of their thicknesses
+    (``self_alignment.py`` measures it; the old pair of equal slabs fitted itself)."""
     _check_params("laptop", params)
     d, tb, ts = params["depth"], params["base_thickness"], params["screen_thickness"]
-    base = _box((-0.5, 0, -d / 2), (0.5, tb, d / 2))
-    # The screen's local box overlaps the hinge by ts in every direction, so the union
-    # has positive-volume contact for any angle and stays manifold.
-    screen = _box((-0.5, -ts, -ts), (0.5, 0, d - ts))
     alpha = math.radians(params["open_angle"])
-    rot = trimesh.transformations.rotation_matrix(-alpha, (1, 0, 0))
-    screen.apply_transform(rot)
-    screen.apply_translation((0, tb, -d / 2 + ts))
-    return _union([base, screen])
+    back, r_hinge = -d / 2, 0.5 * tb
+    keys = _prism(_rounded_rect(0.42, back + 0.1 * d, back + 0.55 * d, 0.01), 0.88 * tb, 1.0)
+    pad = _prism(_rounded_rect(0.16, back + 0.64 * d, back + 0.92 * d, 0.02), 0.92 * tb, 1.0)
+    base = _prism(_rounded_rect(0.5, back, d / 2, 0.04), 0.0, tb)
+    base = trimesh.boolean.difference([base, keys, pad], engine="manifold")
+    # The lid is built closed, lying with its inner face on y = 0 through the hinge
+    # axis (the origin) and reaching the base's front edge, then turned about the axis.
+    length = d - r_hinge
+    screen = _prism(_rounded_rect(0.46, 0.1 * length, length - 0.03, 0.005), -1.0, 0.3 * ts)
+    lid = _prism(_rounded_rect(0.5, 0.0, length, 0.04), 0.0, ts)
+    lid = trimesh.boolean.difference([lid, screen], engine="manifold")
+    lid.apply_transform(trimesh.transformations.rotation_matrix(-alpha, (1, 0, 0)))
+    hinge = trimesh.creation.cylinder(r_hinge, 0.8, sections=16)
+    hinge.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, (0, 1, 0)))
+    for part in (lid, hinge):
+        part.apply_translation((0.0, tb, back + r_hinge))
+    return _union([base, hinge, lid])
 
 
 def make_camera(params: dict[str, float]) -> trimesh.Trimesh:
