@@ -34,6 +34,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("--run", required=True, type=Path, metavar="RUN", help="trained run folder")
+    # not run_arg: calibrating writes into the run, and the shipped one is read-only
     p.add_argument("--data", required=True, type=Path, metavar="DIR", help="dataset folder")
     p.add_argument(
         "--split",

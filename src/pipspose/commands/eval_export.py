@@ -25,6 +25,7 @@ from pipspose.commands.eval_run import (
 )
 from pipspose.errors import DataFormatError, InputError
 from pipspose.pose.estimator import PoseEstimator
+from pipspose.pretrained import default_field
 
 __all__ = ["bop_estimates", "nocs_records", "predict_bop", "predict_nocs"]
 
@@ -69,6 +70,7 @@ def predict_nocs(args: argparse.Namespace) -> Path:
     if args.run is None or args.data is None:
         raise InputError("--run and --data go together: pipspose eval nocs --run RUN --data DIR")
     run, data = Path(args.run), Path(args.data)
+    args.student = args.student or default_field(run)
     overrides = estimator_overrides(args)
     ests = load_estimators(run, args.category, args.device, args.student, **overrides)
     n = next(iter(ests.values())).config.n_points
@@ -120,6 +122,7 @@ def predict_bop(args: argparse.Namespace) -> Path:
     if args.run is None or args.data is None:
         raise InputError("--run and --data go together: pipspose eval bop --run RUN --data DIR")
     run, data = Path(args.run), Path(args.data)
+    args.student = args.student or default_field(run)
     info = bop_io.read_models_info(bop_io.models_info_path(data, "models"))
     objs = [
         c for c in find_categories(run, args.student) if c.startswith("obj_") and c[4:].isdigit()

@@ -44,6 +44,7 @@ from pipspose.evaluation.summary import summarize_errors
 from pipspose.pose.calibration import crossfit_coverage
 from pipspose.pose.estimator import QUERY_CHOICES, PoseEstimator
 from pipspose.pose.uncertainty import coverage, mahalanobis_sq, pose_error_vector
+from pipspose.pretrained import default_field, run_arg
 from pipspose.utils.device import device_arg
 
 __all__ = [
@@ -459,6 +460,7 @@ def evaluate_synth(
 def run_synth(args: argparse.Namespace) -> int:
     """``pipspose eval synth``."""
     overrides = estimator_overrides(args)
+    args.student = args.student or default_field(args.run)
     payload = evaluate_synth(
         Path(args.run),
         Path(args.data),
@@ -496,7 +498,12 @@ def estimator_overrides(args: argparse.Namespace) -> dict[str, Any]:
 def add_common(p: argparse.ArgumentParser, required: bool) -> None:
     """The options every ``--run`` evaluation shares."""
     p.add_argument(
-        "--run", required=required, default=None, metavar="RUN", help="trained run folder"
+        "--run",
+        required=required,
+        default=None,
+        type=run_arg,
+        metavar="RUN",
+        help="trained run folder, or 'pretrained' (the shipped model)",
     )
     p.add_argument("--data", required=required, default=None, metavar="DIR", help="dataset folder")
     p.add_argument("--category", nargs="+", default=None, help="categories (default: all trained)")
@@ -508,9 +515,10 @@ def add_common(p: argparse.ArgumentParser, required: bool) -> None:
     p.add_argument("--ransac-iters", type=int, default=0, help="override RANSAC hypotheses")
     p.add_argument(
         "--student",
-        default="student",
+        default=None,
         metavar="NAME",
-        help="field folder to evaluate: student (default) or a baseline such as field_dense",
+        help="field folder to evaluate: student (default; teacher in a run without "
+        "students, such as pretrained) or a baseline such as field_dense",
     )
     p.add_argument(
         "--queries", choices=QUERY_CHOICES, default=None,

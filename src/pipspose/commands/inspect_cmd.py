@@ -7,6 +7,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from pipspose.pretrained import run_arg
+
 __all__ = ["add_parser"]
 
 
@@ -19,7 +21,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "pseudo-GT positive fraction, points per object, the sparsity target and the "
         "stability of the selected points against random subsets of the same size.",
     )
-    p.add_argument("run", type=Path, help="run folder (pipspose train --out)")
+    p.add_argument("run", type=run_arg, help="run folder (pipspose train --out), or 'pretrained'")
     p.add_argument("--data", type=Path, default=None, help="dataset root (default: the run's)")
     p.add_argument("--category", action="append", default=None, help="category (repeatable)")
     p.add_argument("--split", action="append", default=None, help="test split (repeatable)")

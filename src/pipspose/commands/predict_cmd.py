@@ -21,6 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 from pipspose.errors import DataFormatError, InputError
+from pipspose.pretrained import PRETRAINED, default_field, pretrained_dir, run_arg
 from pipspose.utils.device import device_arg
 
 log = logging.getLogger(__name__)
@@ -150,7 +151,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         required=True,
         help='intrinsics JSON: {"fx", "fy", "cx", "cy"} or {"K": 3x3}, pixels',
     )
-    p.add_argument("--run", type=Path, required=True, help="trained run folder")
+    p.add_argument(
+        "--run",
+        type=run_arg,
+        default=run_arg(PRETRAINED) if pretrained_dir().is_dir() else None,
+        help="trained run folder, or 'pretrained' (the shipped cpu-preset model, the "
+        "default: bottle, laptop, mug of the synthetic benchmark)",
+    )
     p.add_argument(
         "--category", default=None, help="trained category (optional for one-category runs)"
     )
@@ -178,7 +185,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=0,
         help="CPU threads for torch (0: torch's default; 1 is fastest on a busy machine)",
     )
-    p.add_argument("--student", default="student", help="field folder (default: student)")
+    p.add_argument(
+        "--student",
+        default=None,
+        help="field folder (default: student, or teacher in a run without students "
+        "such as the shipped pretrained one)",
+    )
     p.add_argument("--seed", type=int, default=0, help="subsampling / RANSAC seed")
     p.add_argument("--bop-csv", type=Path, default=None, help="also write BOP19 CSV rows here")
     p.add_argument("--scene-id", type=int, default=None, help="BOP scene id (with --bop-csv)")
@@ -275,6 +287,9 @@ def run_predict(args: argparse.Namespace) -> int:
         import torch
 
         torch.set_num_threads(args.threads)
+    if args.run is None:
+        raise InputError("--run RUN is needed (this installation ships no pretrained run)")
+    args.student = args.student or default_field(args.run)
     category = _resolve_category(args.run, args.category, args.student)
     est = PoseEstimator.from_run(
         args.run, category=category, device=args.device, student=args.student, seed=args.seed

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from pipspose.pretrained import run_arg
 from pipspose.utils.device import device_arg
 
 
@@ -23,7 +24,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "PNG beside the page. Missing parts are notes in the page."
         ),
     )
-    p.add_argument("run", type=Path, metavar="RUN", help="run folder (pipspose train all --out)")
+    p.add_argument(
+        "run", type=run_arg, metavar="RUN", help="run folder (pipspose train all --out)"
+    )
     p.add_argument(
         "--data",
         type=Path,

@@ -383,7 +383,7 @@ _CPU = RunConfig(
     batch_size=8,
     sampler_batch=8,
     sampler_warmup=75,
-    teacher=_cosine(3000, 500),
+    teacher=_cosine(4000, 500),
     sampler_train=_trainer(300, 20, 100),
     student=_cosine(2000, 500),
 )

@@ -47,8 +47,8 @@ from pipspose.nn.propagation import (
     interpolate,
 )
 from pipspose.nn.so3_conv import SO3GraphConv, SO3SurfaceConv
-from pipspose.nn.vn_edge import VNEdgeEncoder
 from pipspose.nn.vn import VNBatchNorm, VNInvariant, vn_max_pool
+from pipspose.nn.vn_edge import VNEdgeEncoder
 
 __all__ = [
     "EncoderLevels",

@@ -323,11 +323,13 @@ class PoseEstimator(nn.Module):
         category: str | None = None,
         obj_id: int | None = None,
         device: str | torch.device = "cpu",
-        student: str = "student",
+        student: str | None = None,
         **overrides: Any,
     ) -> PoseEstimator:
         """Load ``RUN/<category>/{sampler,<student>}/checkpoint.pt`` (instance level:
-        ``RUN/obj_<id:06d>/``, with ``model_extents`` in ``overrides``).
+        ``RUN/obj_<id:06d>/``, with ``model_extents`` in ``overrides``). ``run`` may be
+        ``"pretrained"``, the shipped model (:mod:`pipspose.pretrained`); ``student``
+        defaults to ``student``, or ``teacher`` in a run without students.
 
         ``student`` picks a baseline field (``field_dense``, ``field_observed``...); its
         training strategy sets :attr:`EstimatorConfig.queries` (dense -> ``"dense"``,
@@ -340,6 +342,10 @@ class PoseEstimator(nn.Module):
         raises :class:`DataFormatError`.
         """
         dev = check_device(device)  # a bad name or missing CUDA says so before any load
+        from pipspose.pretrained import default_field, resolve_run
+
+        run = resolve_run(run)  # "pretrained": the shipped run
+        student = student or default_field(run)
         if category is None and obj_id is None:
             found = sorted(p.name for p in Path(run).glob("*") if (p / student).is_dir())
             if len(found) != 1:

@@ -1,0 +1,85 @@
+import json
+import shutil
+
+import pytest
+import torch
+
+from pipspose.configs import field_preset
+from pipspose.errors import DataFormatError
+from pipspose.models.field import ImplicitField
+from pipspose.pose.estimator import PoseEstimator
+from pipspose.pretrained import (
+    PRETRAINED,
+    default_field,
+    export_run,
+    pretrained_dir,
+    resolve_run,
+)
+from pipspose.training.checkpoint import load_checkpoint, save_checkpoint
+
+
+def _teacher_run(run, cats=("mug",)):
+    torch.manual_seed(0)
+    cfg = field_preset("vn", input_scale=0.5)
+    (run).mkdir(parents=True, exist_ok=True)
+    (run / "run_config.json").write_text(json.dumps({"preset": "cpu"}))
+    for c in cats:
+        data = {"category": c, "num_objects": 2, "num_points": 384, "diagonal": 1.0}
+        save_checkpoint(
+            run / c / "teacher" / "checkpoint.pt",
+            model=ImplicitField(cfg).state_dict(),
+            optimizer={"state": {"m": torch.randn(1000)}},
+            rng={"torch": torch.get_rng_state()},
+            step=7,
+            config={"stage": {"kind": "field", "field": cfg.to_dict(), "data": data,
+                              "strategy": "dense"}},
+        )
+    return run
+
+
+def test_export_keeps_weights_and_config_only(tmp_path):
+    run = _teacher_run(tmp_path / "run", ("mug", "bottle"))
+    out = tmp_path / "shipped"
+    written = export_run(run, out, ["bottle", "mug"], ["teacher"])
+    assert len(written) == 2
+    src = load_checkpoint(run / "mug" / "teacher" / "checkpoint.pt")
+    dst = load_checkpoint(out / "mug" / "teacher" / "checkpoint.pt")
+    assert dst.optimizer is None and dst.rng is None
+    assert dst.step == 7 and dst.config == src.config
+    assert all(torch.equal(src.model[k], dst.model[k]) for k in src.model)
+    assert (out / "run_config.json").read_text() == (run / "run_config.json").read_text()
+    assert (out / "mug" / "teacher" / "checkpoint.pt").stat().st_size < (
+        run / "mug" / "teacher" / "checkpoint.pt"
+    ).stat().st_size
+
+
+def test_export_names_a_missing_checkpoint(tmp_path):
+    run = _teacher_run(tmp_path / "run")
+    with pytest.raises(DataFormatError, match="laptop"):
+        export_run(run, tmp_path / "o", ["laptop"], ["teacher"])
+
+
+def test_a_teacher_only_run_defaults_to_its_teacher(tmp_path):
+    run = _teacher_run(tmp_path / "run")
+    assert default_field(run) == "teacher"
+    shutil.copytree(run / "mug" / "teacher", run / "mug" / "student")
+    assert default_field(run) == "student"
+
+
+def test_from_run_estimates_with_the_teacher_of_a_teacher_only_run(tmp_path):
+    run = _teacher_run(tmp_path / "run")
+    est = PoseEstimator.from_run(run, category="mug", queries="observed")
+    g = torch.Generator().manual_seed(0)
+    pts = torch.randn(1, 500, 3, generator=g, dtype=torch.float64) * 0.2
+    pts[..., 2] += 1.5
+    res = est.estimate(pts)
+    assert res.R.shape == (1, 3, 3)
+
+
+def test_pretrained_name_resolves_to_the_package_folder():
+    assert resolve_run("some/run").as_posix() == "some/run"
+    if (pretrained_dir() / "run_config.json").is_file():
+        assert resolve_run(PRETRAINED) == pretrained_dir()
+    else:
+        with pytest.raises(DataFormatError, match="pretrained"):
+            resolve_run(PRETRAINED)
