@@ -34,25 +34,29 @@ def make_mini_data(folder: Path) -> Path:
 
 
 def make_random_run(
-    run: Path, seed: int = 0, diagonal: float = 1.0, sampler_h: int | None = None
+    run: Path,
+    seed: int = 0,
+    diagonal: float = 1.0,
+    sampler_h: int | None = None,
+    category: str = "mug",
 ) -> Path:
-    """``RUN/mug/{student,sampler}/checkpoint.pt`` with random weights (tiny presets):
-    ``diagonal`` is the category's mean diagonal in metres, ``sampler_h`` overrides the
-    sampler's voxels per side."""
+    """``RUN/<category>/{student,sampler}/checkpoint.pt`` with random weights (tiny
+    presets): ``diagonal`` is the category's mean diagonal in metres, ``sampler_h``
+    overrides the sampler's voxels per side."""
     torch.manual_seed(seed)
     fcfg = field_preset("tiny")
     scfg = sampler_preset("tiny").replace(grid_diagonal=diagonal)
     if sampler_h is not None:
         scfg = scfg.replace(h=sampler_h)
-    data = {"category": "mug", "num_objects": 2, "num_points": N_POINTS, "diagonal": diagonal}
+    data = {"category": category, "num_objects": 2, "num_points": N_POINTS, "diagonal": diagonal}
     save_checkpoint(
-        run / "mug" / "student" / "checkpoint.pt",
+        run / category / "student" / "checkpoint.pt",
         model=ImplicitField(fcfg).state_dict(),
         step=2,
         config={"stage": {"kind": "field", "field": fcfg.to_dict(), "data": data}},
     )
     save_checkpoint(
-        run / "mug" / "sampler" / "checkpoint.pt",
+        run / category / "sampler" / "checkpoint.pt",
         model=PipsNet(scfg).state_dict(),
         step=2,
         config={"stage": {"sampler": scfg.to_dict()}},

@@ -13,7 +13,13 @@ from PIL import Image
 from pipspose.data.bop import BopDataset, bop_canonical_pose
 from pipspose.data.bop_io import ModelInfo
 from pipspose.errors import DataFormatError
-from tests.data.fixtures.builders import Ball, random_rotation, render_balls, write_official_bop
+from tests.data.fixtures.builders import (
+    Ball,
+    random_rotation,
+    render_balls,
+    write_occluded_bop,
+    write_official_bop,
+)
 
 K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
 H, W = 480, 640
@@ -168,3 +174,62 @@ def test_round_trip_through_bop_io_writers(tmp_path: Path) -> None:
         r = np.linalg.norm(s.canonical_of(s.points), axis=1)
         assert np.abs(r - b.radius).max() < 0.0002 / b.s + 0.002
         assert np.isnan(s.visibility)  # no scene_gt_info.json written
+
+
+# ------------------------------------------- nearly invisible instances, BOP19 targets
+
+
+@pytest.fixture(scope="module")
+def occluded(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """2 images, 5 GT instances; image 0's gt 1 (object 8) shows 6 pixels (visib 0.0085)."""
+    return write_occluded_bop(tmp_path_factory.mktemp("occluded"))
+
+
+def test_one_unusable_instance_skips_only_itself(occluded: Path) -> None:
+    ds = BopDataset(occluded, n_points=8, skip_bad=True)
+    assert [(it.im_id, it.gt_id) for it in ds.items] == [(0, 0), (0, 2), (1, 0), (1, 1)]
+    assert ds.report == []  # no image is lost
+    (bad,) = ds.skipped_instances
+    assert bad.source == "test/000002/000000#gt1" and bad.obj_id == 8
+    assert "6 pixels with depth, fewer than min_points=32" in bad.error
+    assert len(ds) + len(ds.skipped_instances) == 5  # the files' GT instances
+
+
+def test_a_bad_image_still_skips_the_whole_image(occluded: Path, tmp_path: Path) -> None:
+    root = tmp_path / "occ"
+    shutil.copytree(occluded, root)
+    p = scene(root) / "depth" / "000001.png"
+    p.write_bytes(p.read_bytes()[:120])
+    ds = BopDataset(root, n_points=8, skip_bad=True)
+    assert [(it.im_id, it.gt_id) for it in ds.items] == [(0, 0), (0, 2)]
+    assert len(ds.report) == 1 and "depth/000001.png" in ds.report[0].error
+    assert len(ds.skipped_instances) == 1
+
+
+def test_targets_take_the_inst_count_most_visible(occluded: Path, tmp_path: Path) -> None:
+    # Object 8 in image 0: gt 1 (visib 0.0085, listed first) and gt 2 (0.93), inst_count 1.
+    ds = BopDataset(occluded, targets=occluded / "test_targets_bop19.json", n_points=8)
+    assert [(it.im_id, it.gt_id, it.obj_id) for it in ds.items] == [
+        (0, 0, 1), (0, 2, 8), (1, 0, 1), (1, 1, 8),
+    ]  # fmt: skip
+    assert ds[1].visibility > 0.9
+    targets = tmp_path / "t.json"
+    targets.write_text(json.dumps([{"scene_id": 2, "im_id": 0, "obj_id": 8, "inst_count": 2}]))
+    both = BopDataset(occluded, targets=targets, n_points=8)
+    assert [it.gt_id for it in both.items] == [1, 2]
+    # Choosing the most visible needs scene_gt_info.json; without it, the file is named.
+    root = tmp_path / "noinfo"
+    shutil.copytree(occluded, root)
+    (scene(root) / "scene_gt_info.json").unlink()
+    with pytest.raises(DataFormatError, match=r"scene_gt_info.json: image 0: object 8 has 2"):
+        BopDataset(root, targets=root / "test_targets_bop19.json")
+    assert len(BopDataset(root, targets=targets)) == 2  # inst_count covers them all
+
+
+def test_no_scene_or_no_target_is_an_error(occluded: Path, tmp_path: Path) -> None:
+    with pytest.raises(DataFormatError, match=r"no BOP scenes .*found models/, models_eval/"):
+        BopDataset(occluded, split="train")
+    targets = tmp_path / "t.json"
+    targets.write_text(json.dumps([{"scene_id": 9, "im_id": 0, "obj_id": 8, "inst_count": 1}]))
+    with pytest.raises(DataFormatError, match=r"test: none of the targets of .*t.json in scenes"):
+        BopDataset(occluded, targets=targets)

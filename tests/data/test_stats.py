@@ -12,7 +12,13 @@ import pytest
 from pipspose.data.nocs_io import REAL_K
 from pipspose.data.stats import dataset_stats, detect_format
 from pipspose.errors import DataFormatError, InputError
-from tests.data.fixtures.builders import Ball, render_balls, write_official_bop, write_official_nocs
+from tests.data.fixtures.builders import (
+    Ball,
+    render_balls,
+    write_occluded_bop,
+    write_official_bop,
+    write_official_nocs,
+)
 
 K = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
 
@@ -96,7 +102,50 @@ def test_cli_writes_json(nocs_root: Path, tmp_path: Path, capsys: pytest.Capture
 def test_stats_errors(tmp_path: Path) -> None:
     with pytest.raises(DataFormatError, match="dataset folder not found"):
         dataset_stats(tmp_path / "none")
-    with pytest.raises(DataFormatError, match="neither NOCS frames"):
+    with pytest.raises(DataFormatError, match="neither NOCS frames.*found an empty folder"):
         dataset_stats(tmp_path)
     with pytest.raises(InputError, match="fmt must be"):
         dataset_stats(tmp_path, "coco")
+
+
+def test_one_nearly_invisible_instance_keeps_its_image(tmp_path: Path) -> None:
+    """The files hold 2 images and 5 GT instances; one (6 pixels, visib 0.0085) is
+    unusable: it is skipped and listed, its image and the other 4 instances counted."""
+    root = write_occluded_bop(tmp_path / "occ")
+    st = dataset_stats(root)
+    assert (st["images"], st["instances"], st["gt_instances"]) == (2, 4, 5)
+    assert st["bad_frames"] == []
+    (skip,) = st["skipped_instances"]
+    assert skip["source"] == "test/000002/000000#gt1" and skip["obj_id"] == 8
+    assert "6 pixels with depth, fewer than min_points=32" in skip["error"]
+    assert st["per_object"] == {"obj_000001": 2, "obj_000008": 2}
+    assert st["subsets"]["test"]["gt_instances"] == 5
+    # A broken image is still a bad frame, with its instances counted beside it.
+    p = root / "test" / "000002" / "depth" / "000001.png"
+    p.write_bytes(p.read_bytes()[:120])
+    st = dataset_stats(root)
+    assert (st["images"], st["instances"], st["gt_instances"]) == (1, 2, 5)
+    assert [b["instances"] for b in st["bad_frames"]] == [2]
+    lost = len(st["skipped_instances"]) + sum(b["instances"] for b in st["bad_frames"])
+    assert st["instances"] + lost == st["gt_instances"]
+
+
+def test_a_folder_of_the_other_layout_fails_naming_what_it_holds(
+    nocs_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    from pipspose.cli import main
+
+    assert main(["data", "stats", str(nocs_root), "--format", "bop"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"{nocs_root}: no BOP scenes" in err
+    assert "scene_gt.json); found Real/ \N{EM DASH} a NOCS layout? use --format nocs" in err
+    with pytest.raises(DataFormatError, match="a NOCS layout\\? pass fmt='nocs'"):
+        dataset_stats(nocs_root, "bop")
+    bop = write_occluded_bop(tmp_path / "bop")
+    assert main(["data", "stats", str(bop), "--format", "nocs"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "no NOCS frames" in err and "found models/, models_eval/, test/" in err
+    assert err.endswith("a BOP layout? use --format bop")
+    (tmp_path / "empty" / "test").mkdir(parents=True)  # a split folder, no scene in it
+    with pytest.raises(DataFormatError, match="no BOP scenes .*found test/$"):
+        dataset_stats(tmp_path / "empty", "bop")

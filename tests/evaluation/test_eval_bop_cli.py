@@ -65,4 +65,4 @@ def test_user_errors_exit_2_with_one_line(
     empty.mkdir()
     assert main(["eval", "bop", "--dataset", str(empty), "--results", str(FROZEN_CSV)]) == 2
     err = capsys.readouterr().err
-    assert str(empty / "models_eval" / "models_info.json") in err and "file not found" in err
+    assert f"{empty / 'test'}: no BOP scenes" in err and "found an empty folder" in err

@@ -108,12 +108,12 @@ def test_depth_to_metres_conversions():
 def test_depth_to_metres_refuses_wrong_units():
     float_mm = np.full((4, 4), 1200.0, dtype=np.float32)
     with pytest.raises(
-        InputError, match=r"^scene/0001\.png: median valid depth is 1200 m.*--depth-scale 0\.001"
+        InputError, match=r"^scene/0001\.png: median valid depth is 1200 m.*depth_scale=0\.001"
     ):
         depth_to_metres(float_mm, source="scene/0001.png")
     metres_as_int = np.array([[1, 2], [2, 0]], dtype=np.uint16)
     with pytest.raises(
-        InputError, match=r"^cam0: median valid depth is 2 mm.*metres cast.*--depth-scale"
+        InputError, match=r"^cam0: median valid depth is 2 mm.*metres cast.*depth_scale="
     ):
         depth_to_metres(metres_as_int, source="cam0")
     # The same image with the right scale passes.

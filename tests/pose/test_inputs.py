@@ -73,7 +73,9 @@ def test_valid_frame_converts_units_pixels_and_mask(frame_files: dict[str, Path]
 def test_missing_rgb_names_the_option(tmp_path: Path) -> None:
     with pytest.raises(DataFormatError) as e:
         read_rgb(tmp_path / "nope.png")
-    assert "nope.png" in _one_line(e) and "--rgb" in str(e.value)
+    assert "nope.png" in _one_line(e) and "check the rgb= path" in str(e.value)
+    with pytest.raises(DataFormatError, match="check the --rgb path"):
+        read_rgb(tmp_path / "nope.png", cli=True)
 
 
 def test_undecodable_rgb(tmp_path: Path) -> None:
@@ -117,7 +119,9 @@ def test_8bit_depth_is_refused(tmp_path: Path) -> None:
 def test_colour_depth_is_refused(tmp_path: Path) -> None:
     with pytest.raises(DataFormatError) as e:
         read_depth(_save(tmp_path / "dc.png", np.zeros((H, W, 3), np.uint8)))
-    assert "3 channels" in _one_line(e) and "--depth-encoding nocs_camera" in str(e.value)
+    assert "3 channels" in _one_line(e) and "depth_encoding='nocs_camera'" in str(e.value)
+    with pytest.raises(DataFormatError, match="pass --depth-encoding nocs_camera"):
+        read_depth(tmp_path / "dc.png", cli=True)
 
 
 def test_nocs_camera_depth_encoding(tmp_path: Path) -> None:
@@ -153,7 +157,7 @@ def test_float_tiff_and_npy_are_metres(tmp_path: Path) -> None:
     [
         (2, np.uint16, "metres or centimetres stored as integers"),  # metres as integers
         (30000, np.uint16, "0.0001"),  # 0.1 mm units read as mm
-        (800.0, np.float32, "--depth-scale 0.001"),  # millimetres in a float image
+        (800.0, np.float32, "depth_scale=0.001"),  # millimetres in a float image
         (0.004, np.float32, "normalised"),
     ],
 )
@@ -164,6 +168,7 @@ def test_implausible_depth_units(values: float, dtype: type, expect: str) -> Non
         depth_to_metres_checked(d, source="depth.png")
     msg = _one_line(e)
     assert msg.startswith("depth.png: median valid depth") and expect in msg
+    assert "--" not in msg  # the Python API names keyword arguments, not CLI flags
 
 
 def test_depth_scale_converts_and_is_checked() -> None:
@@ -172,7 +177,9 @@ def test_depth_scale_converts_and_is_checked() -> None:
     assert m[0, 0] == pytest.approx(0.8, abs=1e-6) and "x 0.0001 m" in how
     with pytest.raises(InputError) as e:
         depth_to_metres_checked(d, depth_scale=1.0)  # 8 km
-    assert "check --depth-scale" in _one_line(e)
+    assert "check depth_scale=" in _one_line(e)
+    with pytest.raises(InputError, match="check --depth-scale"):
+        depth_to_metres_checked(d, depth_scale=1.0, cli=True)
     with pytest.raises(InputError) as e:
         depth_to_metres_checked(d, depth_scale=-1)
     assert "positive number of metres per stored unit" in _one_line(e)
@@ -210,7 +217,9 @@ def test_mask_selecting_everything_suggests_instance() -> None:
     v[:5, :5] = 1
     with pytest.raises(InputError) as e:
         mask_from_values(v, None, "m.png")
-    assert "every pixel" in _one_line(e) and "--instance" in str(e.value)
+    assert "every pixel" in _one_line(e) and "Pass instance=ID" in str(e.value)
+    with pytest.raises(InputError, match="Pass --instance ID"):
+        mask_from_values(v, None, "m.png", cli=True)
     assert mask_from_values(v, 1).sum() == 25
 
 
@@ -248,7 +257,9 @@ def test_too_few_valid_points_reports_counts(frame_files: dict[str, Path]) -> No
 def test_camera_file_errors(tmp_path: Path) -> None:
     with pytest.raises(DataFormatError) as e:
         read_camera(tmp_path / "none.json")
-    assert "--camera" in _one_line(e)
+    assert "check the K= path" in _one_line(e)
+    with pytest.raises(DataFormatError, match="check the --camera path"):
+        read_camera(tmp_path / "none.json", cli=True)
     (tmp_path / "bad.json").write_text("{fx: 1")
     with pytest.raises(DataFormatError) as e:
         read_camera(tmp_path / "bad.json")

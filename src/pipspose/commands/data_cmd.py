@@ -117,7 +117,7 @@ def _synth(args: argparse.Namespace) -> int:
 def _stats(args: argparse.Namespace) -> int:
     from pipspose.data.stats import dataset_stats  # the loaders' summary of any dataset
 
-    stats = dataset_stats(args.path, args.fmt)
+    stats = dataset_stats(args.path, args.fmt, cli=True)
     text = json.dumps(stats, indent=1, sort_keys=True, default=str)
     print(text)
     if args.json_out is not None:

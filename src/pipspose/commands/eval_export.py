@@ -122,6 +122,10 @@ def predict_bop(args: argparse.Namespace) -> Path:
     if args.run is None or args.data is None:
         raise InputError("--run and --data go together: pipspose eval bop --run RUN --data DIR")
     run, data = Path(args.run), Path(args.data)
+    if not (data / args.split).is_dir() or not bop_io.list_scene_ids(data, args.split):
+        from pipspose.data.layout import no_bop_scenes
+
+        raise no_bop_scenes(data, args.split, hint="score it with `pipspose eval nocs --run`")
     args.student = args.student or default_field(run)
     info = bop_io.read_models_info(bop_io.models_info_path(data, "models"))
     objs = [

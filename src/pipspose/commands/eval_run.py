@@ -374,8 +374,14 @@ def _default_splits(data: Path, splits: Sequence[str] | None) -> list[str]:
         return list(splits)
     found = [s for s in TEST_SPLITS if (data / "CAMERA" / s).is_dir()]
     if not found:
+        from pipspose.data.layout import folder_contents, has_bop_scenes
+
+        bop = " \N{EM DASH} a BOP layout? score it with `pipspose eval bop`"
         raise DataFormatError(
-            data / "CAMERA", f"no test subset ({', '.join(TEST_SPLITS)}) of the synthetic data"
+            data,
+            f"no test subset ({', '.join(TEST_SPLITS)}) of the synthetic NOCS data "
+            f"(expected CAMERA/<subset>/ in it); found {folder_contents(data)}"
+            + (bop if has_bop_scenes(data) else ""),
         )
     return found
 

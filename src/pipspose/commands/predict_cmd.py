@@ -282,7 +282,7 @@ def run_predict(args: argparse.Namespace) -> int:
 
     frames = match_frames(args.rgb, args.depth, args.mask)
     _check_args(args, frames)
-    read_camera(args.camera)  # fail on a bad camera file before loading the networks
+    read_camera(args.camera, cli=True)  # fail on a bad camera file before loading the networks
     if args.threads:
         import torch
 
@@ -298,7 +298,7 @@ def run_predict(args: argparse.Namespace) -> int:
     for f in frames:  # validate every frame before computing any
         frame = load_frame(
             f.rgb, f.depth, f.mask, args.camera, args.depth_scale, args.instance, f.name,
-            depth_encoding=args.depth_encoding,
+            depth_encoding=args.depth_encoding, cli=True,
         )  # fmt: skip
         check_valid_points(frame, need)
     if len(frames) > 1:
@@ -307,7 +307,7 @@ def run_predict(args: argparse.Namespace) -> int:
     for f in frames:
         pred = predict_frame(
             est, f.rgb, f.depth, f.mask, args.camera, args.depth_scale, args.instance, name=f.name,
-            category=category, depth_encoding=args.depth_encoding,
+            category=category, depth_encoding=args.depth_encoding, cli=True,
         )  # fmt: skip
         record = pred.to_dict()
         record["inputs"] = {

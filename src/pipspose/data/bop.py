@@ -25,9 +25,10 @@ import torch
 from PIL import Image
 
 from pipspose.data import bop_io
+from pipspose.data.layout import no_bop_scenes
 from pipspose.data.nocs import item_generator, observe_masked
 from pipspose.data.pointsample import subsample_indices
-from pipspose.data.types import BadFrame, Sample, crop_around_mask
+from pipspose.data.types import BadFrame, BadInstance, Sample, crop_around_mask
 from pipspose.errors import DataFormatError, InputError
 from pipspose.geometry.symmetry import Symmetry
 from pipspose.nn.colour import pixel_colours
@@ -103,11 +104,21 @@ class BopDataset(torch.utils.data.Dataset):
         split: e.g. ``"test"``.
         scene_ids: scenes to read, default all.
         targets: a ``test_targets_bop19.json`` path restricting the instances to the
-            BOP19 targets (their ``obj_id`` in their images), or ``None`` for all.
+            BOP19 targets: per (scene, image, object) its ``inst_count`` most visible GT
+            instances, as the toolkit's BOP19 scoring
+            (:func:`pipspose.data.bop_io.valid_gt_mask`); ``None``: every instance.
         models: the folder with ``models_info.json`` (``models`` or ``models_eval``).
         mask: ``"mask_visib"`` (default) or ``"mask"`` (amodal).
-        n_points, sampling, seed, crop_size, min_points, skip_bad: as in
+        n_points, sampling, seed, crop_size, min_points: as in
             :class:`pipspose.data.nocs.NocsDataset`.
+        skip_bad: read every instance now; an image whose own files (RGB, depth,
+            camera) fail is skipped and listed in :attr:`report`, an instance that fails
+            (its mask, fewer than ``min_points`` pixels with depth) is skipped alone and
+            listed in :attr:`skipped_instances`, the rest of its image kept.
+
+    Raises:
+        DataFormatError: no scene folder under ``root/split`` (naming what is there), or
+            no GT instance (none of the targets) in its scenes.
     """
 
     def __init__(
@@ -132,17 +143,27 @@ class BopDataset(torch.utils.data.Dataset):
             )
         self.n_points, self.sampling, self.seed = n_points, sampling, seed
         self.crop_size, self.min_points = crop_size, min_points
+        if scene_ids is None:
+            split_dir = self.root / split
+            ids = bop_io.list_scene_ids(self.root, split) if split_dir.is_dir() else []
+            if not ids:
+                raise no_bop_scenes(self.root, split)
+        else:
+            ids = list(scene_ids)
         self.models_info = bop_io.read_models_info(bop_io.models_info_path(self.root, models))
-        ids = bop_io.list_scene_ids(self.root, split) if scene_ids is None else scene_ids
-        wanted = None
+        counts: dict[tuple[int, int], dict[int, int]] | None = None
         if targets is not None:
-            wanted = {(t.scene_id, t.im_id, t.obj_id) for t in bop_io.read_targets(targets)}
+            counts = {}
+            for t in bop_io.read_targets(targets):
+                counts.setdefault((t.scene_id, t.im_id), {})[t.obj_id] = t.inst_count
         self.cameras: dict[int, dict[int, bop_io.CameraInfo]] = {}
         self.gts: dict[int, dict[int, list[bop_io.GtPose]]] = {}
         self.gt_infos: dict[int, dict[int, list[bop_io.GtInfo]]] = {}
         self.items: list[BopItem] = []
         self.report: list[BadFrame] = []
+        self.skipped_instances: list[BadInstance] = []
         self._cache: tuple[tuple[int, int], tuple[np.ndarray, np.ndarray]] | None = None
+        selected = 0
         for sid in ids:
             sd = bop_io.scene_dir(self.root, split, sid)
             self.cameras[sid] = bop_io.read_scene_camera(sd / "scene_camera.json")
@@ -150,21 +171,68 @@ class BopDataset(torch.utils.data.Dataset):
             info_path = sd / "scene_gt_info.json"
             self.gt_infos[sid] = bop_io.read_scene_gt_info(info_path) if info_path.is_file() else {}
             for im_id, gts in sorted(self.gts[sid].items()):
-                items = [
-                    BopItem(sid, im_id, g, p.obj_id)
-                    for g, p in enumerate(gts)
-                    if wanted is None or (sid, im_id, p.obj_id) in wanted
-                ]
+                if counts is None:
+                    gt_ids = list(range(len(gts)))
+                else:
+                    gt_ids = self._target_gt_ids(sid, im_id, counts.get((sid, im_id), {}))
+                items = [BopItem(sid, im_id, g, gts[g].obj_id) for g in gt_ids]
+                selected += len(items)
                 if items and skip_bad:
-                    try:
-                        for it in items:
-                            self.read_instance(it)
-                    except DataFormatError as err:
-                        self.report.append(BadFrame(str(sd / f"{im_id:06d}"), str(err)))
-                        continue
+                    items = self._readable(items)
                 self.items.extend(items)
+        if not selected:
+            what = f"none of the targets of {targets}" if targets is not None else "no GT instance"
+            raise DataFormatError(self.root / split, f"{what} in scenes {ids} (scene_gt.json)")
         if self.report:
             log.warning("skipped %d bad images of %s", len(self.report), self.root)
+        if self.skipped_instances:
+            log.warning(
+                "skipped %d unusable instances of %s (their images kept)",
+                len(self.skipped_instances),
+                self.root,
+            )
+
+    def _target_gt_ids(self, sid: int, im_id: int, inst_counts: dict[int, int]) -> list[int]:
+        """The gt_ids the image's targets cover (``inst_counts``: ``{obj_id: count}``)."""
+        gts = self.gts[sid][im_id]
+        obj_ids = [g.obj_id for g in gts]
+        crowded = [o for o, c in inst_counts.items() if obj_ids.count(o) > c]
+        infos = self.gt_infos[sid].get(im_id, [])
+        if crowded and len(infos) != len(gts):
+            info_path = bop_io.scene_dir(self.root, self.split, sid) / "scene_gt_info.json"
+            raise DataFormatError(
+                info_path,
+                f"image {im_id}: object {crowded[0]} has {obj_ids.count(crowded[0])} GT "
+                f"instances but inst_count {inst_counts[crowded[0]]}; choosing the most "
+                f"visible needs visib_fract of all {len(gts)} (found {len(infos)} entries)",
+            )
+        visib = [i.visib_fract for i in infos] if crowded else [0.0] * len(gts)
+        valid = bop_io.valid_gt_mask(obj_ids, visib, inst_counts)
+        return [g for g in range(len(gts)) if valid[g]]
+
+    def _readable(self, items: list[BopItem]) -> list[BopItem]:
+        """The items of one image that read; the image's own failure drops them all
+        (:attr:`report`), an instance's failure drops it alone (:attr:`skipped_instances`)."""
+        it0 = items[0]
+        try:
+            self.read_image(it0)
+        except DataFormatError as err:
+            sd = bop_io.scene_dir(self.root, self.split, it0.scene_id)
+            self.report.append(BadFrame(str(sd / f"{it0.im_id:06d}"), str(err)))
+            return []
+        ok = []
+        for it in items:
+            try:
+                self.read_instance(it)
+            except DataFormatError as err:
+                self.skipped_instances.append(BadInstance(self.source_of(it), it.obj_id, str(err)))
+                continue
+            ok.append(it)
+        return ok
+
+    def source_of(self, it: BopItem) -> str:
+        """``<split>/<scene_id:06d>/<im_id:06d>#gt<gt_id>``, the sample's ``source``."""
+        return f"{self.split}/{it.scene_id:06d}/{it.im_id:06d}#gt{it.gt_id}"
 
     def _paths(self, it: BopItem) -> dict[str, Path]:
         sd = bop_io.scene_dir(self.root, self.split, it.scene_id)
@@ -184,7 +252,9 @@ class BopDataset(torch.utils.data.Dataset):
             raise DataFormatError(sd / "scene_camera.json", f"no entry for image {it.im_id}")
         return cams[it.im_id]
 
-    def _frame(self, it: BopItem) -> tuple[np.ndarray, np.ndarray]:
+    def read_image(self, it: BopItem) -> tuple[np.ndarray, np.ndarray]:
+        """Validated ``rgb (H, W, 3)`` and ``depth_m (H, W)`` of an item's image (its
+        RGB, depth and camera entry; cached between the instances of one image)."""
         key = (it.scene_id, it.im_id)
         if self._cache is not None and self._cache[0] == key:
             return self._cache[1]
@@ -210,7 +280,7 @@ class BopDataset(torch.utils.data.Dataset):
     def read_instance(self, it: BopItem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Validated ``rgb (H, W, 3)``, ``depth_m (H, W)`` and ``mask (H, W)`` bool of an
         item (the image is cached between the instances of one image)."""
-        rgb, depth_m = self._frame(it)
+        rgb, depth_m = self.read_image(it)
         p = self._paths(it)
         sel = _image(p["mask"], "mask")
         if sel.shape != depth_m.shape:
@@ -248,7 +318,7 @@ class BopDataset(torch.utils.data.Dataset):
         )
         infos = self.gt_infos[it.scene_id].get(it.im_id, [])
         vis = infos[it.gt_id].visib_fract if it.gt_id < len(infos) else float("nan")
-        source = f"{self.split}/{it.scene_id:06d}/{it.im_id:06d}#gt{it.gt_id}"
+        source = self.source_of(it)
         return Sample(
             points=obs.points[idx].numpy(),
             rgb_crop=crop_around_mask(rgb, sel, size=self.crop_size),

@@ -306,7 +306,9 @@ class NocsDataset(torch.utils.data.Dataset):
             rel = meta.parent.relative_to(self.folder) / stem
             refs.append(_FrameRef(meta.parent, int(stem), rel.as_posix(), ids))
         if not refs:
-            raise DataFormatError(self.folder, "no NOCS frames (<4-digit>_meta.txt) found")
+            from pipspose.data.layout import no_nocs_frames
+
+            raise no_nocs_frames(self.folder)
         return refs
 
     def _model_extents(self, names: list[str]) -> dict[str, np.ndarray] | None:

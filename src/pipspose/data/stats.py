@@ -5,9 +5,13 @@ or :class:`~pipspose.data.bop.BopDataset`, reads every frame with their validati
 reports what it read: images and object instances (in total and per subset), instances
 per category or object, visibility and occlusion (where the format records them: BOP
 ``visib_fract``, our NOCS sidecar), the fraction of mask pixels without depth (holes: a
-noise measure available for any dataset), and the bad frames it skipped. When the folder
-holds the synthetic generator's ``synth_stats.json``, its per-subset noise sigma,
-measured noise and occlusion are added under ``"generator"``.
+noise measure available for any dataset), and what it skipped: bad frames (an image's
+own files fail) and, BOP, single unusable instances (an empty or nearly invisible mask)
+whose images are kept. ``gt_instances`` counts the annotated instances of the images
+considered, so ``gt_instances = instances + len(skipped_instances) + the instances of
+the bad frames``. When the folder holds the synthetic generator's ``synth_stats.json``,
+its per-subset noise sigma, measured noise and occlusion are added under
+``"generator"``. A folder without a frame of the format is an error naming what it holds.
 """
 
 from __future__ import annotations
@@ -22,7 +26,16 @@ import numpy as np
 from PIL import Image
 from tqdm import tqdm
 
-from pipspose.data.types import BadFrame
+from pipspose.data.layout import (
+    BOP_SCENE_GLOB,
+    folder_contents,
+    guess_layout,
+    has_bop_scenes,
+    has_nocs_frames,
+    no_bop_scenes,
+    no_nocs_frames,
+)
+from pipspose.data.types import BadFrame, BadInstance
 from pipspose.errors import DataFormatError, InputError
 
 __all__ = ["dataset_stats", "summary", "detect_format"]
@@ -58,11 +71,14 @@ def summary(values: list[float] | np.ndarray) -> dict[str, Any]:
 def detect_format(path: Path) -> str:
     """``"nocs"`` if the folder holds ``*_meta.txt`` frames, ``"bop"`` if it holds
     ``<split>/<scene>/scene_gt.json``."""
-    if any(path.glob("*/[0-9][0-9][0-9][0-9][0-9][0-9]/scene_gt.json")):
-        return "bop"
-    if next(path.rglob("[0-9][0-9][0-9][0-9]_meta.txt"), None) is not None:
-        return "nocs"
-    raise DataFormatError(path, "neither NOCS frames (*_meta.txt) nor BOP scenes found")
+    fmt = guess_layout(path)
+    if fmt is None:
+        raise DataFormatError(
+            path,
+            "neither NOCS frames (<4-digit>_meta.txt) nor BOP scenes "
+            f"(<split>/<scene_id:06d>/scene_gt.json) found; found {folder_contents(path)}",
+        )
+    return fmt
 
 
 class _Acc:
@@ -70,6 +86,7 @@ class _Acc:
 
     def __init__(self) -> None:
         self.images = 0
+        self.gt_instances = 0
         self.counts: Counter[str] = Counter()
         self.visib: list[float] = []
         self.holes: list[float] = []
@@ -87,6 +104,7 @@ class _Acc:
         return {
             "images": self.images,
             "instances": int(sum(self.counts.values())),
+            "gt_instances": self.gt_instances,
             key: dict(sorted(self.counts.items())),
             "visibility": summary(vis),
             "occlusion": {
@@ -97,7 +115,9 @@ class _Acc:
         }
 
 
-def _nocs_stats(path: Path, max_images: int | None, progress: bool) -> tuple[dict, list]:
+def _nocs_stats(
+    path: Path, max_images: int | None, progress: bool
+) -> tuple[dict, list[tuple[BadFrame, int]], list[BadInstance]]:
     from pipspose.data.nocs import NocsDataset
     from pipspose.data.nocs_io import frame_paths
     from pipspose.geometry.symmetry import CLASS_NAMES
@@ -113,16 +133,19 @@ def _nocs_stats(path: Path, max_images: int | None, progress: bool) -> tuple[dic
             continue  # That frame's own read reports the broken file below.
     ds = NocsDataset(path, kind=kind, n_points=1, drop_empty=False)
     accs: dict[str, _Acc] = {}
-    bad: list[BadFrame] = []
+    bad: list[tuple[BadFrame, int]] = []
     refs = ds.frames[:max_images] if max_images is not None else ds.frames
     for f, ref in enumerate(tqdm(refs, desc="frames", disable=not progress)):
         subset = Path(ref.name).parent.parent.as_posix()
+        acc = accs.setdefault(subset, _Acc())
+        acc.gt_instances += len(ref.inst_ids)
         try:
             frame = ds.read_frame(f)
         except DataFormatError as err:
-            bad.append(BadFrame(str(ref.folder / f"{ref.index:04d}"), str(err)))
+            bad.append(
+                (BadFrame(str(ref.folder / f"{ref.index:04d}"), str(err)), len(ref.inst_ids))
+            )
             continue
-        acc = accs.setdefault(subset, _Acc())
         acc.images += 1
         for inst in frame.instances:
             if inst.cls_id <= 0:
@@ -133,40 +156,44 @@ def _nocs_stats(path: Path, max_images: int | None, progress: bool) -> tuple[dic
                 else (f"class_{inst.cls_id}")
             )
             acc.add(name, inst.visib_fract, frame.mask == inst.inst_id, frame.depth_mm > 0)
-    return {"kind": kind, "subsets": accs}, bad
+    return {"kind": kind, "subsets": accs}, bad, []
 
 
-def _bop_stats(path: Path, max_images: int | None, progress: bool) -> tuple[dict, list]:
-    from pipspose.data.bop import BopDataset
+def _bop_stats(
+    path: Path, max_images: int | None, progress: bool
+) -> tuple[dict, list[tuple[BadFrame, int]], list[BadInstance]]:
+    from pipspose.data.bop import BopDataset, BopItem
 
-    splits = sorted(
-        {p.parent.parent.name for p in path.glob("*/[0-9][0-9][0-9][0-9][0-9][0-9]/scene_gt.json")}
-    )
+    splits = sorted({p.parent.parent.name for p in path.glob(BOP_SCENE_GLOB)})
     accs: dict[str, _Acc] = {}
-    bad: list[BadFrame] = []
+    bad: list[tuple[BadFrame, int]] = []
+    skipped: list[BadInstance] = []
     for split in splits:
         ds = BopDataset(path, split=split, n_points=1)
         acc = accs.setdefault(split, _Acc())
-        by_image: dict[tuple[int, int], list[int]] = {}
-        for i, it in enumerate(ds.items):
-            by_image.setdefault((it.scene_id, it.im_id), []).append(i)
+        by_image: dict[tuple[int, int], list[BopItem]] = {}
+        for it in ds.items:
+            by_image.setdefault((it.scene_id, it.im_id), []).append(it)
         keys = sorted(by_image)[:max_images] if max_images is not None else sorted(by_image)
         for key in tqdm(keys, desc=split, disable=not progress):
-            rows = []
-            try:
-                for i in by_image[key]:
-                    it = ds.items[i]
-                    _, depth_m, sel = ds.read_instance(it)
-                    infos = ds.gt_infos[it.scene_id].get(it.im_id, [])
-                    vis = infos[it.gt_id].visib_fract if it.gt_id < len(infos) else float("nan")
-                    rows.append((f"obj_{it.obj_id:06d}", vis, sel, depth_m > 0))
+            items = by_image[key]
+            acc.gt_instances += len(items)
+            try:  # the image's own files: a failure here loses all its instances
+                ds.read_image(items[0])
             except DataFormatError as err:
-                bad.append(BadFrame(f"{split}/{key[0]:06d}/{key[1]:06d}", str(err)))
+                bad.append((BadFrame(f"{split}/{key[0]:06d}/{key[1]:06d}", str(err)), len(items)))
                 continue
             acc.images += 1
-            for row in rows:
-                acc.add(*row)
-    return {"kind": "bop", "subsets": accs}, bad
+            for it in items:
+                try:  # one instance's mask: a failure loses that instance only
+                    _, depth_m, sel = ds.read_instance(it)
+                except DataFormatError as err:
+                    skipped.append(BadInstance(ds.source_of(it), it.obj_id, str(err)))
+                    continue
+                infos = ds.gt_infos[it.scene_id].get(it.im_id, [])
+                vis = infos[it.gt_id].visib_fract if it.gt_id < len(infos) else float("nan")
+                acc.add(f"obj_{it.obj_id:06d}", vis, sel, depth_m > 0)
+    return {"kind": "bop", "subsets": accs}, bad, skipped
 
 
 def _generator_stats(path: Path) -> dict[str, Any] | None:
@@ -192,6 +219,7 @@ def dataset_stats(
     fmt: str | None = None,
     max_images: int | None = None,
     progress: bool = False,
+    cli: bool = False,
 ) -> dict[str, Any]:
     """Statistics of the NOCS or BOP dataset in ``path``, read through the loaders.
 
@@ -200,12 +228,19 @@ def dataset_stats(
         fmt: ``"nocs"``, ``"bop"`` or ``None`` to detect it.
         max_images: read at most this many images (per BOP split).
         progress: show a progress bar.
+        cli: a wrong-layout error suggests ``--format`` (the command) instead of
+            ``fmt=``.
     Returns:
         a JSON-ready dict with at least ``images`` and ``instances`` (object instances
-        read), ``per_category`` (NOCS) or ``per_object`` (BOP), ``visibility``,
-        ``occlusion``, ``depth_missing_in_mask``, ``subsets`` (the same per subset),
-        ``bad_frames`` (skipped, with their errors) and, for generated data,
+        read), ``gt_instances`` (annotated in the images considered), ``per_category``
+        (NOCS) or ``per_object`` (BOP), ``visibility``, ``occlusion``,
+        ``depth_missing_in_mask``, ``subsets`` (the same per subset), ``bad_frames``
+        (skipped images, with their errors and instance counts), ``skipped_instances``
+        (single instances skipped, with their errors) and, for generated data,
         ``generator`` (noise sigma, measured noise, occlusion per subset).
+    Raises:
+        DataFormatError: the folder holds no frame of the format (the message names
+            what it holds and, for the other layout, the option to read it with).
     """
     path = Path(path)
     if not path.is_dir():
@@ -215,22 +250,34 @@ def dataset_stats(
         raise InputError(f"fmt must be 'nocs' or 'bop', got {fmt!r}")
     if max_images is not None and max_images < 1:
         raise InputError(f"max_images must be >= 1, got {max_images}")
+    other = "bop" if fmt == "nocs" else "nocs"
+    hint = f"use --format {other}" if cli else f"pass fmt={other!r}"
+    if fmt == "bop" and not has_bop_scenes(path):
+        raise no_bop_scenes(path, hint=hint)
+    if fmt == "nocs" and not has_nocs_frames(path):
+        raise no_nocs_frames(path, hint=hint)
     run = _nocs_stats if fmt == "nocs" else _bop_stats
-    res, bad = run(path, max_images, progress)
+    res, bad, skipped = run(path, max_images, progress)
     key = "per_category" if fmt == "nocs" else "per_object"
     total = _Acc()
     for acc in res["subsets"].values():
         total.images += acc.images
+        total.gt_instances += acc.gt_instances
         total.counts.update(acc.counts)
         total.visib += acc.visib
         total.holes += acc.holes
     out: dict[str, Any] = {"format": fmt, "path": str(path), "kind": res["kind"]}
     out.update(total.as_dict(key))
     out["subsets"] = {name: acc.as_dict(key) for name, acc in sorted(res["subsets"].items())}
-    out["bad_frames"] = [{"path": b.path, "error": b.error} for b in bad]
+    out["bad_frames"] = [{"path": b.path, "error": b.error, "instances": n} for b, n in bad]
+    out["skipped_instances"] = [
+        {"source": b.source, "obj_id": b.obj_id, "error": b.error} for b in skipped
+    ]
     gen = _generator_stats(path)
     if gen is not None:
         out["generator"] = gen
     if bad:
         log.warning("%d bad frames skipped in %s", len(bad), path)
+    if skipped:
+        log.warning("%d unusable instances skipped in %s (their images kept)", len(skipped), path)
     return out

@@ -19,7 +19,7 @@ import torch
 from pipspose.errors import InputError
 from pipspose.geometry.symmetry import Symmetry
 
-__all__ = ["Sample", "Batch", "BadFrame", "collate", "crop_around_mask"]
+__all__ = ["Sample", "Batch", "BadFrame", "BadInstance", "collate", "crop_around_mask"]
 
 
 def _arr(value: Any, shape: tuple[int | None, ...], name: str, dtype: Any) -> np.ndarray:
@@ -204,6 +204,17 @@ class BadFrame:
     """A frame a loader skipped (``skip_bad=True``): its path and the error's message."""
 
     path: str
+    error: str
+
+
+@dataclass(frozen=True)
+class BadInstance:
+    """One object instance a loader skipped while keeping the rest of its image
+    (``skip_bad=True``): the sample's ``source`` (``split/scene/image#gt<id>``), its
+    object id and the error's message."""
+
+    source: str
+    obj_id: int | None
     error: str
 
 

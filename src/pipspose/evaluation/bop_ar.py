@@ -45,6 +45,7 @@ from pipspose.data.bop_io import (
     read_scene_gt_info,
     read_targets,
     scene_dir,
+    valid_gt_mask,
 )
 from pipspose.errors import DataFormatError, DegenerateInputError
 from pipspose.evaluation.bop_errors import (
@@ -183,26 +184,6 @@ def targets_from_gt_info(
                     counts[obj] += 1
             out += [Target(scene_id, im_id, o, c) for o, c in sorted(counts.items())]
     return out
-
-
-def valid_gt_mask(
-    obj_ids: Sequence[int], visib_fracts: Sequence[float], inst_counts: dict[int, int]
-) -> np.ndarray:
-    """Valid GTs of one image: per object, its ``inst_count`` most visible instances
-    (stable order on ties), as the toolkit's BOP19 scoring (``visib_gt_min = -1``).
-
-    >>> valid_gt_mask([1, 1, 2], [0.2, 0.9, 0.5], {1: 1})
-    array([False,  True, False])
-    """
-    order = sorted(range(len(obj_ids)), key=lambda g: visib_fracts[g], reverse=True)
-    left = dict(inst_counts)
-    valid = np.zeros(len(obj_ids), dtype=bool)
-    for g in order:
-        o = obj_ids[g]
-        if left.get(o, 0) > 0:
-            valid[g] = True
-            left[o] -= 1
-    return valid
 
 
 def match_group(errors: np.ndarray, thresholds: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -348,6 +329,10 @@ def evaluate_bop19(
     root = Path(dataset_dir)
     if not root.is_dir():
         raise DataFormatError(root, "dataset folder not found")
+    if not (root / split).is_dir() or not list_scene_ids(root, split):
+        from pipspose.data.layout import no_bop_scenes
+
+        raise no_bop_scenes(root, split)
     t_start = time.perf_counter()
     info_path = models_info_path(root)
     models_info = read_models_info(info_path)

@@ -211,13 +211,13 @@ def depth_to_metres(
     if depth.dtype == np.uint16 and median < 0.010:
         raise InputError(
             f"{source}: median valid depth is {median * 1000:.4g} mm, which looks like "
-            "metres cast to integers; store millimetres or pass --depth-scale (the factor "
+            "metres cast to integers; store millimetres or pass depth_scale= (the factor "
             "from stored values to millimetres, e.g. 1000 for metres)"
         )
     if depth.dtype != np.uint16 and median > 20.0:
         raise InputError(
             f"{source}: median valid depth is {median:.4g} m, which looks like millimetres "
-            "in a float image; pass --depth-scale 0.001 (the factor to metres)"
+            "in a float image; pass depth_scale=0.001 (the factor to metres)"
         )
     return metres.astype(np.float32)
 

@@ -215,6 +215,7 @@ def predict_frame(
     limits: InputLimits | None = None,
     frame: Frame | None = None,
     depth_encoding: str = "raw",
+    cli: bool = False,
 ) -> Prediction:
     """Validate one frame (paths or arrays, see :func:`pipspose.pose.inputs.load_frame`)
     and estimate its object's pose.
@@ -230,6 +231,8 @@ def predict_frame(
             are then ignored).
         depth_encoding: ``"raw"`` or ``"nocs_camera"`` (see
             :func:`pipspose.pose.inputs.read_depth`).
+        cli: errors name ``pipspose predict``'s flags (``--depth-encoding``) instead of
+            the keyword arguments (``depth_encoding=``); the command sets it.
     Returns:
         :class:`Prediction`.
     Raises:
@@ -239,7 +242,9 @@ def predict_frame(
     t0 = time.perf_counter()
     if frame is None:
         lim = limits if limits is not None else InputLimits()
-        frame = load_frame(rgb, depth, mask, K, depth_scale, instance, name, lim, depth_encoding)
+        frame = load_frame(
+            rgb, depth, mask, K, depth_scale, instance, name, lim, depth_encoding, cli
+        )
     n_valid = check_valid_points(frame, run_min_points(estimator))
     t1 = time.perf_counter()
     est = estimator.estimate_rgbd(

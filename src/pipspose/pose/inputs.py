@@ -18,6 +18,11 @@ Units and conventions (those of :mod:`pipspose.geometry.camera`):
 * Mask: non-zero = object, or ``== instance`` for an id mask.
 * Intrinsics: ``K (3, 3)`` in pixels, OpenCV frame; JSON ``{"fx", "fy", "cx", "cy"}``
   or ``{"K": 3x3}`` (see :func:`pipspose.geometry.camera.intrinsics_from_json`).
+
+Every reader takes ``cli``: a hint names the option the caller used, the
+``pipspose predict`` flag (``--depth-encoding``) when ``True``, the keyword argument of
+:func:`load_frame` and ``PoseEstimator.predict`` (``depth_encoding=``) by default
+(:func:`spell_option`).
 """
 
 from __future__ import annotations
@@ -46,6 +51,7 @@ __all__ = [
     "read_depth",
     "read_mask",
     "read_rgb",
+    "spell_option",
 ]
 
 PathLike = str | Path
@@ -96,12 +102,40 @@ class Frame:
         return int((self.mask & (self.depth_m > 0)).sum())
 
 
+#: Keyword arguments named differently from their ``pipspose predict`` flag.
+_KEYWORDS = {"camera": "K"}
+
+
+def spell_option(name: str, cli: bool, value: object = None) -> str:
+    """How the caller spells the input ``name``: the ``pipspose predict`` flag
+    (``cli=True``) or the keyword argument of :func:`load_frame` and
+    ``PoseEstimator.predict``, followed by ``value`` when given (a ``str`` value is
+    quoted in Python unless it is an upper-case placeholder such as ``ID``).
+
+    >>> spell_option("depth_encoding", True, "nocs_camera")
+    '--depth-encoding nocs_camera'
+    >>> spell_option("depth_encoding", False, "nocs_camera")
+    "depth_encoding='nocs_camera'"
+    >>> spell_option("camera", True), spell_option("camera", False), spell_option("instance", False, "ID")
+    ('--camera', 'K=', 'instance=ID')
+    """
+    if cli:
+        flag = "--" + name.replace("_", "-")
+        return flag if value is None else f"{flag} {value}"
+    key = _KEYWORDS.get(name, name) + "="
+    if value is None:
+        return key
+    placeholder = isinstance(value, str) and value.isupper()
+    return key + (str(value) if placeholder or not isinstance(value, str) else repr(value))
+
+
 # ----------------------------------------------------------------------------- files
 
 
-def _open_image(path: Path, what: str, flag: str) -> Image.Image:
+def _open_image(path: Path, what: str, option: str, cli: bool) -> Image.Image:
     if not path.is_file():
         hint = "it is a directory" if path.is_dir() else "no such file"
+        flag = spell_option(option, cli)
         raise DataFormatError(path, f"{what} not found ({hint}); check the {flag} path")
     try:
         im = Image.open(path)
@@ -115,14 +149,14 @@ def _open_image(path: Path, what: str, flag: str) -> Image.Image:
     return im
 
 
-def read_rgb(path: PathLike) -> np.ndarray:
+def read_rgb(path: PathLike, cli: bool = False) -> np.ndarray:
     """Read a colour image as ``(H, W, 3)`` uint8 (alpha dropped, grey expanded).
 
     Raises:
         DataFormatError: missing, undecodable, or not 8 bits per channel.
     """
     path = Path(path)
-    im = _open_image(path, "RGB", "--rgb")
+    im = _open_image(path, "RGB", "rgb", cli)
     if im.mode in ("I;16", "I;16B", "I;16L", "I", "F"):
         raise DataFormatError(
             path,
@@ -151,7 +185,7 @@ def as_rgb(rgb: Any, source: str = "rgb") -> np.ndarray:
     return np.ascontiguousarray(a[..., :3])
 
 
-def read_depth(path: PathLike, encoding: str = "raw") -> np.ndarray:
+def read_depth(path: PathLike, encoding: str = "raw", cli: bool = False) -> np.ndarray:
     """The stored depth values of a single-channel image or ``.npy`` file, ``(H, W)``,
     unconverted (uint16, int64 for 32-bit PNGs, float32; any numeric dtype from .npy).
 
@@ -162,14 +196,16 @@ def read_depth(path: PathLike, encoding: str = "raw") -> np.ndarray:
     if encoding not in DEPTH_ENCODINGS:
         raise InputError(f"depth encoding must be one of {DEPTH_ENCODINGS}, got {encoding!r}")
     if encoding == "nocs_camera":
-        return _read_nocs_camera_depth(path)
+        return _read_nocs_camera_depth(path, cli)
     if path.suffix.lower() == ".exr":
         raise DataFormatError(
             path, "OpenEXR depth is not supported; save it as a float32 TIFF or a .npy (metres)"
         )
     if path.suffix.lower() == ".npy":
         if not path.is_file():
-            raise DataFormatError(path, "depth not found (no such file); check the --depth path")
+            raise DataFormatError(
+                path, f"depth not found (no such file); check the {spell_option('depth', cli)} path"
+            )
         try:
             a = np.load(path, allow_pickle=False)
         except (OSError, ValueError) as err:
@@ -177,7 +213,7 @@ def read_depth(path: PathLike, encoding: str = "raw") -> np.ndarray:
         if a.ndim == 3 and a.shape[2] == 1:
             a = a[..., 0]
         return a
-    im = _open_image(path, "depth", "--depth")
+    im = _open_image(path, "depth", "depth", cli)
     if im.mode in ("I;16", "I;16B", "I;16L"):
         return np.asarray(im).astype(np.uint16)
     if im.mode == "I":  # PIL reads many 16-bit PNGs as 32-bit integers.
@@ -195,19 +231,20 @@ def read_depth(path: PathLike, encoding: str = "raw") -> np.ndarray:
         path,
         f"depth has {len(im.getbands())} channels (mode {im.mode}); expected one channel "
         "(a colourised depth map is not depth: save a 16-bit PNG in mm; NOCS CAMERA-style "
-        "packed depth, 256 G + R: pass --depth-encoding nocs_camera)",
+        f"packed depth, 256 G + R: pass {spell_option('depth_encoding', cli, 'nocs_camera')})",
     )
 
 
-def _read_nocs_camera_depth(path: Path) -> np.ndarray:
+def _read_nocs_camera_depth(path: Path, cli: bool) -> np.ndarray:
     from pipspose.data.nocs_io import CAMERA_NO_DEPTH
 
-    im = _open_image(path, "depth", "--depth")
+    im = _open_image(path, "depth", "depth", cli)
     if im.mode not in ("RGB", "RGBA"):
         raise DataFormatError(
             path,
-            f"--depth-encoding nocs_camera expects a 3-channel 8-bit PNG, got mode {im.mode} "
-            "(a single-channel depth needs the default --depth-encoding raw)",
+            f"{spell_option('depth_encoding', cli, 'nocs_camera')} expects a 3-channel 8-bit "
+            f"PNG, got mode {im.mode} (a single-channel depth needs the default "
+            f"{spell_option('depth_encoding', cli, 'raw')})",
         )
     a = np.asarray(im).astype(np.int64)
     mm = 256 * a[..., 1] + a[..., 0]  # green = high byte, red = low byte, blue unused
@@ -220,6 +257,7 @@ def depth_to_metres_checked(
     depth_scale: float | None = None,
     source: str = "depth",
     limits: InputLimits = InputLimits(),
+    cli: bool = False,
 ) -> tuple[np.ndarray, str]:
     """Convert stored depth ``(H, W)`` to float32 metres and refuse implausible units.
 
@@ -231,6 +269,7 @@ def depth_to_metres_checked(
     >>> m.tolist(), how
     ([[0.0, 1.5]], 'uint16 millimetres')
     """
+    scale_opt = spell_option("depth_scale", cli)
     a = np.asarray(depth)
     if a.ndim == 3 and a.shape[2] == 1:
         a = a[..., 0]
@@ -244,13 +283,13 @@ def depth_to_metres_checked(
     if a.dtype == np.uint8 and depth_scale is None:
         raise InputError(
             f"{source}: depth is uint8, which cannot hold millimetres; give uint16 mm, "
-            "float metres, or --depth-scale (metres per unit)"
+            f"float metres, or {scale_opt} (metres per unit)"
         )
     if depth_scale is not None:
         scale = float(depth_scale)
         if not (math.isfinite(scale) and scale > 0):
             raise InputError(
-                f"{source}: --depth-scale must be a positive number of metres per stored "
+                f"{source}: {scale_opt} must be a positive number of metres per stored "
                 f"unit (0.001 for millimetres), got {depth_scale}"
             )
         how = f"{a.dtype} x {scale:g} m"
@@ -273,22 +312,25 @@ def depth_to_metres_checked(
     if not lo <= med <= hi:
         stored = float(np.median(raw[raw > 0]))
         if depth_scale is not None:
-            hint = "check --depth-scale (metres per stored unit, e.g. 0.001 for millimetres)"
+            hint = f"check {scale_opt} (metres per stored unit, e.g. 0.001 for millimetres)"
         elif a.dtype.kind in "ui" and med < lo:
             hint = (
                 "integer depth is read as millimetres, so these look like metres or "
-                "centimetres stored as integers; store millimetres or pass --depth-scale "
+                f"centimetres stored as integers; store millimetres or pass {scale_opt} "
                 "(metres per unit, e.g. 0.01 for centimetres)"
             )
         elif a.dtype.kind in "ui":
             hint = (
                 "integer depth is read as millimetres; sensors with finer units (e.g. "
-                "0.1 mm) need --depth-scale (metres per unit, e.g. 0.0001)"
+                f"0.1 mm) need {scale_opt} (metres per unit, e.g. 0.0001)"
             )
         elif med > hi:
-            hint = "float depth is read as metres; these look like millimetres: pass --depth-scale 0.001"
+            hint = (
+                "float depth is read as metres; these look like millimetres: pass "
+                + spell_option("depth_scale", cli, 0.001)
+            )
         else:
-            hint = "float depth is read as metres; if it is normalised, pass --depth-scale"
+            hint = f"float depth is read as metres; if it is normalised, pass {scale_opt}"
         raise InputError(
             f"{source}: median valid depth is {med:.4g} m (stored value {stored:.4g}, read "
             f"as {how}), outside the plausible {lo:g}..{hi:g} m; {hint}"
@@ -296,18 +338,20 @@ def depth_to_metres_checked(
     return metres.astype(np.float32), how
 
 
-def read_mask(path: PathLike) -> np.ndarray:
+def read_mask(path: PathLike, cli: bool = False) -> np.ndarray:
     """The stored values of a mask image, ``(H, W)`` integer (colour masks must have
     equal channels, e.g. the NOCS layout's id repeated in R, G, B)."""
     path = Path(path)
     if path.suffix.lower() == ".npy":
         if not path.is_file():
-            raise DataFormatError(path, "mask not found (no such file); check the --mask path")
+            raise DataFormatError(
+                path, f"mask not found (no such file); check the {spell_option('mask', cli)} path"
+            )
         try:
             return np.load(path, allow_pickle=False)
         except (OSError, ValueError) as err:
             raise DataFormatError(path, f"cannot read the .npy mask ({err})") from err
-    im = _open_image(path, "mask", "--mask")
+    im = _open_image(path, "mask", "mask", cli)
     if im.mode in ("RGB", "RGBA", "LA"):
         a = np.asarray(im)
         bands = a[..., :3] if im.mode != "LA" else a[..., :1]
@@ -315,7 +359,8 @@ def read_mask(path: PathLike) -> np.ndarray:
             raise DataFormatError(
                 path,
                 "mask is a colour image whose channels differ; save a single-channel mask "
-                "(0 = background, non-zero = object) or an id mask with --instance ID",
+                "(0 = background, non-zero = object) or an id mask with "
+                + spell_option("instance", cli, "ID"),
             )
         return bands[..., 0].astype(np.int64)
     if im.mode == "F":
@@ -323,12 +368,15 @@ def read_mask(path: PathLike) -> np.ndarray:
     return np.asarray(im).astype(np.int64)  # 1, L, P (palette index = id), I;16, I
 
 
-def mask_from_values(values: Any, instance: int | None, source: str = "mask") -> np.ndarray:
+def mask_from_values(
+    values: Any, instance: int | None, source: str = "mask", cli: bool = False
+) -> np.ndarray:
     """``(H, W)`` bool object mask: ``values != 0``, or ``values == instance``.
 
     >>> mask_from_values(np.array([[0, 3], [3, 5]]), 3).tolist()
     [[False, True], [True, False]]
     """
+    inst_opt = spell_option("instance", cli, "ID")
     v = np.asarray(values)
     if v.ndim == 3 and v.shape[2] == 1:
         v = v[..., 0]
@@ -339,33 +387,37 @@ def mask_from_values(values: Any, instance: int | None, source: str = "mask") ->
         if not m.any():
             raise InputError(
                 f"{source}: mask is empty (no non-zero pixel); the object's pixels must be "
-                "non-zero (or pass --instance ID for an id mask)"
+                f"non-zero (or pass {inst_opt} for an id mask)"
             )
         if m.all():
             ids = np.unique(v)[:10].tolist()
             raise InputError(
                 f"{source}: mask selects every pixel (values {ids}); is the background "
-                "non-zero (e.g. 255 in NOCS masks)? Pass --instance ID to select one id"
+                f"non-zero (e.g. 255 in NOCS masks)? Pass {inst_opt} to select one id"
             )
         return m
     if v.dtype == np.bool_ or v.dtype.kind not in "ui":
-        raise InputError(f"{source}: --instance needs an integer id mask, got dtype {v.dtype}")
+        raise InputError(
+            f"{source}: {spell_option('instance', cli)} needs an integer id mask, got dtype {v.dtype}"
+        )
     m = v == int(instance)
     if not m.any():
         ids = np.unique(v).tolist()
         shown = ids[:20] + (["..."] if len(ids) > 20 else [])
         raise InputError(
             f"{source}: no pixel has instance id {instance}; ids present: {shown} "
-            "(pick one of them with --instance)"
+            f"(pick one of them with {spell_option('instance', cli)})"
         )
     return m
 
 
-def read_camera(path: PathLike) -> np.ndarray:
+def read_camera(path: PathLike, cli: bool = False) -> np.ndarray:
     """``(3, 3)`` intrinsics from a JSON file ``{"fx", "fy", "cx", "cy"}`` or ``{"K": 3x3}``."""
     path = Path(path)
     if not path.is_file():
-        raise DataFormatError(path, "camera file not found; check the --camera path")
+        raise DataFormatError(
+            path, f"camera file not found; check the {spell_option('camera', cli)} path"
+        )
     try:
         obj = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, ValueError) as err:
@@ -450,6 +502,7 @@ def load_frame(
     name: str | None = None,
     limits: InputLimits = InputLimits(),
     depth_encoding: str = "raw",
+    cli: bool = False,
 ) -> Frame:
     """Read (paths) or take (arrays) one frame and validate it completely.
 
@@ -463,6 +516,8 @@ def load_frame(
         name: output name; default the depth file's stem, else ``"frame"``.
         depth_encoding: ``"raw"`` or ``"nocs_camera"`` (depth files only, see
             :func:`read_depth`).
+        cli: hints name ``pipspose predict``'s flags (``--depth-scale``) instead of
+            this function's keyword arguments (``depth_scale=``).
     Returns:
         :class:`Frame`.
     Raises:
@@ -474,15 +529,15 @@ def load_frame(
     }
     img = None
     if rgb is not None:
-        img = read_rgb(rgb) if isinstance(rgb, (str, Path)) else as_rgb(rgb, src["rgb"])
+        img = read_rgb(rgb, cli) if isinstance(rgb, (str, Path)) else as_rgb(rgb, src["rgb"])
     if isinstance(depth, (str, Path)):
-        raw = read_depth(depth, depth_encoding)
+        raw = read_depth(depth, depth_encoding, cli)
     else:
         raw = np.asarray(depth)
-    values = read_mask(mask) if isinstance(mask, (str, Path)) else np.asarray(mask)
+    values = read_mask(mask, cli) if isinstance(mask, (str, Path)) else np.asarray(mask)
     Kn: Any  # checked by check_intrinsics_plausible below
     if isinstance(K, (str, Path)):
-        Kn = read_camera(K)
+        Kn = read_camera(K, cli)
     elif isinstance(K, dict):
         Kn = intrinsics_from_json(K, src["camera"])
     else:
@@ -496,8 +551,8 @@ def load_frame(
             f"image sizes differ (W x H): {desc}; all must be the same resolution "
             "(register and resize the depth and mask to the colour image)"
         )
-    depth_m, how = depth_to_metres_checked(raw, depth_scale, src["depth"], limits)
-    sel = mask_from_values(values, instance, src["mask"])
+    depth_m, how = depth_to_metres_checked(raw, depth_scale, src["depth"], limits, cli)
+    sel = mask_from_values(values, instance, src["mask"], cli)
     H, W = depth_m.shape
     Kn = check_intrinsics_plausible(Kn, W, H, src["camera"], limits)
     if name is None:
