@@ -37,7 +37,10 @@ def table(paths: list[Path]) -> str:
         for key, fmt, label in metrics:
             rows = [("learned", d)]
             if key != "coord_rms":
-                rows += [("oracle", bounds.get("oracle", {})), ("centroid", bounds.get("centroid", {}))]
+                rows += [
+                    ("oracle", bounds.get("oracle", {})),
+                    ("centroid", bounds.get("centroid", {})),
+                ]
             for name, src in rows:
                 per = src.get("per_split", {})
                 cells = [_cell(per.get(s, {}), key, fmt) for s in SPLITS] + [_cell(src, key, fmt)]

@@ -54,6 +54,8 @@ def test_pips_queries_without_a_sampler_name_the_missing_checkpoint(teacher_run)
         PoseEstimator.from_run(run, student="teacher", queries="pips")
     assert str(err.value).endswith("make it with `pipspose train sampler`")
     with pytest.raises(DataFormatError, match="student"):
-        PoseEstimator.from_run(run, category="laptop")  # no student trained yet
+        PoseEstimator.from_run(run, category="laptop", student="student")  # none trained yet
+    # without a student folder anywhere, the default field is the teacher
+    assert PoseEstimator.from_run(run, category="laptop").config.queries == "dense"
     with pytest.raises(InputError, match="needs the PIPS sampler"):
         PoseEstimator(torch.nn.Identity(), None, EstimatorConfig(0.3))

@@ -31,8 +31,14 @@ def _teacher_run(run, cats=("mug",)):
             optimizer={"state": {"m": torch.randn(1000)}},
             rng={"torch": torch.get_rng_state()},
             step=7,
-            config={"stage": {"kind": "field", "field": cfg.to_dict(), "data": data,
-                              "strategy": "dense"}},
+            config={
+                "stage": {
+                    "kind": "field",
+                    "field": cfg.to_dict(),
+                    "data": data,
+                    "strategy": "dense",
+                }
+            },
         )
     return run
 

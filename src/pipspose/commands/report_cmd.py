@@ -24,9 +24,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "PNG beside the page. Missing parts are notes in the page."
         ),
     )
-    p.add_argument(
-        "run", type=run_arg, metavar="RUN", help="run folder (pipspose train all --out)"
-    )
+    p.add_argument("run", type=run_arg, metavar="RUN", help="run folder (pipspose train all --out)")
     p.add_argument(
         "--data",
         type=Path,

@@ -192,7 +192,9 @@ class RunConfig:
             raise InputError("occlusion_prob must be in [0, 1] and min_visible in (0, 1]")
         near, inside = self.query_mix
         if near < 0 or inside < 0 or near + inside > 1:
-            raise InputError(f"query_mix must be 2 fractions >= 0 with sum <= 1, got {self.query_mix}")
+            raise InputError(
+                f"query_mix must be 2 fractions >= 0 with sum <= 1, got {self.query_mix}"
+            )
         if self.depth_noise < 0 or self.coord_weight < 0 or self.dense_near_sigma < 0:
             raise InputError("depth_noise, coord_weight and dense_near_sigma must be >= 0")
         if not (self.prior_std > 0 and self.noise >= 0 and self.near_surface_sigma >= 0):
@@ -326,7 +328,10 @@ _TINY = RunConfig(
     field=field_preset("tiny"),
     # h = 16: at h = 8 the tiny teacher's certain shell held ~7 voxels per object,
     # too few for a sparse P_S (measured, docs/decisions.md)
-    sampler=sampler_preset("tiny", h=16, pgt_queries=16384),
+    # 4096 pseudo-GT queries (tiny: 16384): the teacher labels 480 objects here, and at
+    # 16384 that pass alone took ~20 CPU-min (2.5 s per object)
+    sampler=sampler_preset("tiny", h=16, pgt_queries=4096),
+    student_backbone="vn",
     teacher_queries=512,
     student_queries=256,
     batch_size=4,
@@ -345,6 +350,7 @@ _SMALL = _TINY.replace(
     teacher=_trainer(2000, 20, 500),
     student=_trainer(1000, 20, 250),
 )
+
 
 def _cosine(steps: int, val_every: int = 0) -> TrainerConfig:
     return TrainerConfig(
@@ -377,7 +383,10 @@ _CPU = RunConfig(
     dense_near_sigma=0.05,
     input_scale="diagonal",
     field=field_preset("vn"),
-    sampler=sampler_preset("tiny", h=16, pgt_queries=16384),
+    # 4096 pseudo-GT queries (tiny: 16384): the teacher labels 480 objects here, and at
+    # 16384 that pass alone took ~20 CPU-min (2.5 s per object)
+    sampler=sampler_preset("tiny", h=16, pgt_queries=4096),
+    student_backbone="vn",
     teacher_queries=512,
     student_queries=256,
     batch_size=8,

@@ -50,8 +50,8 @@ from pipspose.losses.uncertainty import anisotropic_kl_loss, scalar_uncertainty_
 from pipspose.models.field import ImplicitField
 from pipspose.models.heads import covariance_factors
 from pipspose.nn.colour import rgb_input_dim
-from pipspose.training.checkpoint import load_checkpoint
 from pipspose.training.augment import CloudAugment, augment_clouds
+from pipspose.training.checkpoint import load_checkpoint
 from pipspose.training.data import TrainingSet
 from pipspose.training.validation import validation_metrics
 
@@ -278,7 +278,9 @@ class FieldStage:
             raise InputError("augment needs a training set with a point pool (pool_points > N)")
         near, inside = (float(v) for v in self.query_mix)
         if near < 0 or inside < 0 or near + inside > 1:
-            raise InputError(f"query_mix fractions must be >= 0 with sum <= 1, got {self.query_mix}")
+            raise InputError(
+                f"query_mix fractions must be >= 0 with sum <= 1, got {self.query_mix}"
+            )
         if self.coord_weight < 0 or self.dense_near_sigma < 0:
             raise InputError("coord_weight and dense_near_sigma must be >= 0")
         dim = rgb_input_dim(self.rgb)
@@ -333,9 +335,9 @@ class FieldStage:
     ) -> tuple[torch.Tensor, torch.Tensor]:
         diag = d.grid_side / 2  # (B,)
         if self.strategy == "dense":
-            near, inside = (float(v) for v in self.query_mix)
-            n_near = int(round(near * self.num_queries))
-            n_in = int(round(inside * self.num_queries))
+            near_frac, in_frac = (float(v) for v in self.query_mix)
+            n_near = int(round(near_frac * self.num_queries))
+            n_in = int(round(in_frac * self.num_queries))
             n_cube = self.num_queries - n_near - n_in
             parts = []
             if n_cube > 0:

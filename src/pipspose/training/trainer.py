@@ -104,7 +104,9 @@ class TrainerConfig:
         elif self.lr_schedule == "cosine":
             span = max(self.max_steps - 1 - self.warmup_steps, 1)
             frac = min(max(step - self.warmup_steps, 0) / span, 1.0)
-            scale = self.min_lr_ratio + (1 - self.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * frac))
+            scale = self.min_lr_ratio + (1 - self.min_lr_ratio) * 0.5 * (
+                1 + math.cos(math.pi * frac)
+            )
         return self.lr * scale
 
 

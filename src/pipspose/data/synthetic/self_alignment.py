@@ -26,7 +26,7 @@ aligns the shape only when the surface matches everywhere. Both floors shrink li
 from __future__ import annotations
 
 from functools import lru_cache
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -397,8 +397,8 @@ def search_self_alignments(
         ]
         scores[k], R[k], t[k] = min(tries, key=lambda x: ratio_of(x[0]))
     ratio = np.maximum(scores[:, 0] / floor, scores[:, 1] / tail_floor)
-    keep = _distinct(R, np.argsort(ratio, kind="stable"), distinct_deg, symmetry)
-    R, t, scores = R[keep], t[keep], scores[keep]
+    kept = _distinct(R, np.argsort(ratio, kind="stable"), distinct_deg, symmetry)
+    R, t, scores = R[kept], t[kept], scores[kept]
     return SelfAlignments(
         R, t, scores[:, 0], scores[:, 1], symmetry_distance_deg(R, symmetry), floor, tail_floor
     )
@@ -422,13 +422,13 @@ def category_symmetry(category: str, handle_visibility: int = 0) -> Symmetry:
 
 def report(
     categories: tuple[str, ...] = shapes.CATEGORIES, seeds: tuple[int, ...] = (0, 1)
-) -> list[dict[str, float | str]]:
+) -> list[dict[str, Any]]:
     """The worst unintended self-alignment of the mean shape and of a train and a novel
     instance per seed of every category: one row each with ``category``, ``instance``,
     ``floor``, ``chamfer`` (of the worst rotation; ``nan`` without one), its ratio to
     the floor ``chamfer_ratio``, ``tail_ratio``, ``ratio`` and ``deg`` (from the nearest
     declared symmetry). ``python -m pipspose.data.synthetic.self_alignment`` prints it."""
-    rows: list[dict[str, float | str]] = []
+    rows: list[dict[str, Any]] = []
     for category in categories:
         named = [("mean", shapes.mean_params(category))]
         for seed in seeds:
