@@ -89,3 +89,37 @@ def test_pretrained_name_resolves_to_the_package_folder():
     else:
         with pytest.raises(DataFormatError, match="pretrained"):
             resolve_run(PRETRAINED)
+
+
+def test_validated_estimator_settings_apply_and_overrides_win(tmp_path):
+    from pipspose.pose.settings import read_settings, write_settings
+
+    run = _teacher_run(tmp_path / "run")
+    field_dir = run / "mug" / "teacher"
+    assert PoseEstimator.from_run(run, category="mug").config.queries == "dense"
+    write_settings(field_dir, {"queries": "observed", "ransac_threshold": 0.2}, chosen_on="v")
+    est = PoseEstimator.from_run(run, category="mug")
+    assert (est.config.queries, est.config.ransac_threshold) == ("observed", 0.2)
+    est = PoseEstimator.from_run(run, category="mug", ransac_threshold=0.05)
+    assert est.config.ransac_threshold == 0.05
+    # exported with the weights
+    export_run(run, tmp_path / "o", ["mug"], ["teacher"])
+    assert read_settings(tmp_path / "o" / "mug" / "teacher") == read_settings(field_dir)
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ('{"settings": {"queries": 3}}', "queries must be a str"),
+        ('{"settings": {"bogus": 1}}', "unknown estimator setting"),
+        ("[1]", "expected"),
+        ("{not json", "unreadable"),
+    ],
+)
+def test_bad_estimator_settings_name_the_file(tmp_path, text, match):
+    from pipspose.pose.settings import read_settings
+
+    (tmp_path / "estimator.json").write_text(text)
+    with pytest.raises(DataFormatError, match=match) as err:
+        read_settings(tmp_path)
+    assert "estimator.json" in str(err.value)

@@ -50,6 +50,7 @@ from pipspose.pose.queries import (
     perturb_queries,
     select_queries,
 )
+from pipspose.pose.settings import read_settings
 from pipspose.pose.uncertainty import summarize_covariance
 from pipspose.utils.device import check_device
 
@@ -374,7 +375,8 @@ class PoseEstimator(nn.Module):
             "queries": default_queries(strategy),
             "rgb": str(stage.get("rgb", "none")),
         }
-        if sampler is None and overrides.get("queries", base["queries"]) in PIPS_QUERIES:
+        queries = overrides.get("queries", read_settings(folder / student).get("queries"))
+        if sampler is None and (queries or base["queries"]) in PIPS_QUERIES:
             # A strategy with a sampler folder of its own trains it with `--strategy`.
             own = sampler_path(folder, stage).parent.name != "sampler"
             flag = f" --strategy {strategy}" if own else ""
@@ -401,7 +403,11 @@ class PoseEstimator(nn.Module):
                 "%s/%s: covariance scaled by %.3g (calibration.json, fitted on %s)",
                 name, student, base["cov_scale"], ", ".join(calibration.get("splits", [])),
             )  # fmt: skip
-        est = cls(field, sampler, EstimatorConfig(**{**base, **overrides})).eval()
+        # Settings chosen on validation data (estimator.json), then explicit overrides.
+        tuned = read_settings(folder / student)
+        if tuned:
+            log.info("%s/%s: estimator settings %s (estimator.json)", name, student, tuned)
+        est = cls(field, sampler, EstimatorConfig(**{**base, **tuned, **overrides})).eval()
         est.category = name  # the run folder's label (category or obj_<id>)
         est.calibration = calibration  # the calibration.json record, None without one
         return est

@@ -89,9 +89,9 @@ def export_run(
                 config=ck.config,
                 extra={"losses": dict(ck.extra.get("losses", {})), "exported_from": str(src)},
             )
-            calib = src.parent / "calibration.json"
-            if calib.is_file():
-                shutil.copyfile(calib, dst.parent / "calibration.json")
+            for side in ("calibration.json", "estimator.json"):
+                if (src.parent / side).is_file():
+                    shutil.copyfile(src.parent / side, dst.parent / side)
             written.append(dst)
     return written
 
