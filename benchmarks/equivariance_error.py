@@ -267,7 +267,7 @@ def measure(
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--presets", default="tiny,cpu", help="comma list of field presets")
+    ap.add_argument("--presets", default="tiny,medium", help="comma list of field presets")
     ap.add_argument("--dtypes", default="fp64,fp32", help="comma list of fp64, fp32")
     ap.add_argument("--layers", default="", help="comma list of layer names (default: all)")
     ap.add_argument("--num-random", type=int, default=20, help="random SO(3) rotations")

@@ -1,6 +1,6 @@
 """Inference latency of the PIPS pose estimator per object, split sampler / field / fit.
 
-    python3 benchmarks/pose_latency.py --preset tiny --preset cpu --batch 1,8 --json
+    python3 benchmarks/pose_latency.py --preset tiny --preset medium --batch 1,8 --json
     python3 benchmarks/pose_latency.py --run /tmp/run_tiny --data /tmp/tiny  # a trained run
 
 Random weights: the field and sampler of each preset (``field_preset``,
@@ -94,7 +94,9 @@ def _measure(
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--preset", action="append", default=None, help="tiny, cpu, paper")
+    ap.add_argument(
+        "--preset", action="append", default=None, help="field preset: tiny, vn, medium, paper"
+    )
     ap.add_argument("--run", default=None, help="a trained run (RUN/<category>/...)")
     ap.add_argument("--data", default=None, help="with --run: the synthetic data")
     ap.add_argument("--category", default=None, help="with --run: the category (default first)")
@@ -141,10 +143,10 @@ def main(argv: list[str] | None = None) -> int:
             if len(clouds) == count:
                 break
         models.append((f"run:{cat}", est, clouds))
-    for name in args.preset or ([] if args.run else ["tiny", "cpu"]):
+    for name in args.preset or ([] if args.run else ["tiny", "medium"]):
         torch.manual_seed(0)
         fcfg = field_preset(name)
-        scfg = sampler_preset(name).replace(grid_diagonal=0.5)
+        scfg = sampler_preset({"medium": "cpu"}.get(name, name)).replace(grid_diagonal=0.5)
         est = PoseEstimator(
             ImplicitField(fcfg), PipsNet(scfg), EstimatorConfig(object_scale=0.5)
         ).eval()

@@ -56,7 +56,7 @@ def _record(net: torch.nn.Module, store: dict[str, list[torch.Tensor]]) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--preset", default="cpu", help="field preset")
+    ap.add_argument("--preset", default="medium", help="field preset")
     ap.add_argument("--offset", type=float, default=0.7, help="cloud distance from the camera (m)")
     ap.add_argument("--cloud-dtype", choices=("fp32", "fp64"), default="fp32")
     ap.add_argument("--queries", type=int, default=128)

@@ -318,7 +318,11 @@ class RunConfig:
 
 
 def _trainer(steps: int, log_every: int, ckpt_every: int, lr: float = 1e-3) -> TrainerConfig:
-    return TrainerConfig(max_steps=steps, lr=lr, log_every=log_every, ckpt_every=ckpt_every)
+    # also every 60 s of wall clock: an interrupted demo loses at most a minute of work
+    # (checkpoints do not touch the RNG streams, so the numbers do not change)
+    return TrainerConfig(
+        max_steps=steps, lr=lr, log_every=log_every, ckpt_every=ckpt_every, ckpt_every_s=60.0
+    )
 
 
 _TINY = RunConfig(
