@@ -131,6 +131,9 @@ def student_stage_name(cfg: RunConfig) -> str:
     >>> student_stage_name(run_preset("tiny")), student_stage_name(
     ...     run_preset("tiny", student_strategy="dense"))
     ('student', 'field_dense')
+    >>> student_stage_name(run_preset("cpu", student_strategy="dense", student_backbone="gcn3d"))
+    'field_dense_gcn3d'
+
     """
     base = RUN_PRESETS[cfg.preset] if cfg.preset in RUN_PRESETS else RunConfig()
     same = (
@@ -151,7 +154,7 @@ def student_stage_name(cfg: RunConfig) -> str:
     name = f"field_{cfg.student_strategy}"
     if cfg.student_uncertainty != "anisotropic":
         name += f"_{cfg.student_uncertainty}"
-    if cfg.student_backbone != "so3":
+    if cfg.student_backbone != base.student_backbone:  # so3 in the older presets
         name += f"_{cfg.student_backbone}"
     if cfg.noise != base.noise:
         name += f"_noise{cfg.noise:g}"

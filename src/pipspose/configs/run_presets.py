@@ -332,10 +332,7 @@ _TINY = RunConfig(
     field=field_preset("tiny"),
     # h = 16: at h = 8 the tiny teacher's certain shell held ~7 voxels per object,
     # too few for a sparse P_S (measured, docs/decisions.md)
-    # 4096 pseudo-GT queries (tiny: 16384): the teacher labels 480 objects here, and at
-    # 16384 that pass alone took ~20 CPU-min (2.5 s per object)
-    sampler=sampler_preset("tiny", h=16, pgt_queries=4096),
-    student_backbone="vn",
+    sampler=sampler_preset("tiny", h=16, pgt_queries=16384),
     teacher_queries=512,
     student_queries=256,
     batch_size=4,
