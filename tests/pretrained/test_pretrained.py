@@ -123,3 +123,26 @@ def test_bad_estimator_settings_name_the_file(tmp_path, text, match):
     with pytest.raises(DataFormatError, match=match) as err:
         read_settings(tmp_path)
     assert "estimator.json" in str(err.value)
+
+
+@pytest.mark.skipif(
+    not (pretrained_dir() / "run_config.json").is_file(), reason="no shipped pretrained run"
+)
+def test_the_shipped_model_estimates_bottles_better_than_the_centroid(tmp_path):
+    """The shipped bottle teacher on fresh frames of the cpu benchmark (seed 7): accurate
+    rotation, and translation far better than the observed points' centroid."""
+    from pipspose.commands.eval_run import evaluate_synth
+    from pipspose.data.synthetic import generate as gen
+    from pipspose.testing import torch_threads
+
+    preset = gen.SynthPreset("pt", ("bottle",), gen._frames(1, 4), instances=1, test_instances=2)
+    data = gen.generate_dataset(tmp_path, preset, "nocs", seed=7, workers=1, progress=False,
+                                figure=False)  # fmt: skip
+    with torch_threads(1):
+        out = evaluate_synth(PRETRAINED, tmp_path, None, ["bottle"], ["test_noise"])
+    assert out["student"] == "teacher" and out["count"] == 4
+    assert out["rot_err_median_deg"] < 10.0
+    centroid = out["bounds"]["centroid"]["trans_err_median_cm"]
+    assert out["trans_err_median_cm"] < 0.5 * centroid
+    assert out["coord_rms"] < 0.1
+    del data

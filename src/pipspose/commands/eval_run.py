@@ -44,7 +44,7 @@ from pipspose.evaluation.summary import summarize_errors
 from pipspose.pose.calibration import crossfit_coverage
 from pipspose.pose.estimator import QUERY_CHOICES, PoseEstimator
 from pipspose.pose.uncertainty import coverage, mahalanobis_sq, pose_error_vector
-from pipspose.pretrained import default_field, run_arg
+from pipspose.pretrained import default_field, resolve_run, run_arg
 from pipspose.utils.device import device_arg
 
 __all__ = [
@@ -414,7 +414,7 @@ def estimate_synth(
 def evaluate_synth(
     run: Path,
     data: Path,
-    student: str = "student",
+    student: str | None = "student",
     categories: Sequence[str] | None = None,
     splits: Sequence[str] | None = None,
     device: str = "cpu",
@@ -432,6 +432,8 @@ def evaluate_synth(
     :class:`EstimatorConfig` (e.g. ``query_noise``, ``ransac_iters``)."""
     run, data = Path(run), Path(data)
     split_list = _default_splits(data, splits)
+    run = resolve_run(run)  # "pretrained": the shipped run
+    student = student or default_field(run)
     ests, results, skipped = estimate_synth(
         run, data, split_list, student, categories, device, batch_size, seed, progress,
         bounds, **overrides,
