@@ -413,14 +413,14 @@ RUN_PRESETS: dict[str, RunConfig] = {
     # teacher / student steps: the smallest preset measured to learn pose at all. With
     # rotation augmentation the T field could not fit its 120 training views (coordinate
     # MSE 0.65 after 2000 steps, 1.0 = trivial), the I field reached 0.006-0.026 and a
-    # dense-query teacher pose of 22 deg median (docs/results.md). ~3x the CPU per step.
+    # dense-query teacher pose of 22 deg median (docs/history.md). ~3x the CPU per step.
     # omega 0.8: this teacher's uncertainty is far more even (25 % quantile of the
     # trace at 0.79 x the median, vs 0.50 for tiny's), so omega 0.5 marked 2.6 % of the
     # voxels and PIPS-S fell back on all 120 objects; 0.8 gives tiny's ~25 %.
     "small": _SMALL,
     # small with 2000 student steps. At 1000 steps every student is undertrained (dense
     # random 52 deg median vs its teacher's 22 deg, 3 seeds), which confounds the sampling
-    # comparison; at 2000 the dense student reached 19 deg (seed 0, docs/results.md).
+    # comparison; at 2000 the dense student reached 19 deg (seed 0, docs/history.md).
     # Until session 5 "cpu" held what is now "medium": measured at ~20 CPU-hours of
     # ``train all`` on this machine, not the "few hours" a CPU preset promises.
     "cpu": _CPU,
