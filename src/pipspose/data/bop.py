@@ -25,6 +25,7 @@ import torch
 from PIL import Image
 
 from pipspose.data import bop_io
+from pipspose.data.bop_targets import valid_gt_mask
 from pipspose.data.layout import no_bop_scenes
 from pipspose.data.nocs import item_generator, observe_masked
 from pipspose.data.pointsample import subsample_indices
@@ -106,7 +107,7 @@ class BopDataset(torch.utils.data.Dataset):
         targets: a ``test_targets_bop19.json`` path restricting the instances to the
             BOP19 targets: per (scene, image, object) its ``inst_count`` most visible GT
             instances, as the toolkit's BOP19 scoring
-            (:func:`pipspose.data.bop_io.valid_gt_mask`); ``None``: every instance.
+            (:func:`pipspose.data.bop_targets.valid_gt_mask`); ``None``: every instance.
         models: the folder with ``models_info.json`` (``models`` or ``models_eval``).
         mask: ``"mask_visib"`` (default) or ``"mask"`` (amodal).
         n_points, sampling, seed, crop_size, min_points: as in
@@ -207,7 +208,7 @@ class BopDataset(torch.utils.data.Dataset):
                 f"visible needs visib_fract of all {len(gts)} (found {len(infos)} entries)",
             )
         visib = [i.visib_fract for i in infos] if crowded else [0.0] * len(gts)
-        valid = bop_io.valid_gt_mask(obj_ids, visib, inst_counts)
+        valid = valid_gt_mask(obj_ids, visib, inst_counts)
         return [g for g in range(len(gts)) if valid[g]]
 
     def _readable(self, items: list[BopItem]) -> list[BopItem]:

@@ -45,8 +45,8 @@ from pipspose.data.bop_io import (
     read_scene_gt_info,
     read_targets,
     scene_dir,
-    valid_gt_mask,
 )
+from pipspose.data.bop_targets import valid_gt_mask
 from pipspose.errors import DataFormatError, DegenerateInputError
 from pipspose.evaluation.bop_errors import (
     VSD_DELTA,

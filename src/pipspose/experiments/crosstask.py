@@ -68,7 +68,7 @@ def read_curve(log_csv: Path, name: str = "eval_sdf_l1") -> tuple[list[int], lis
 
 def _train_sdf(ctx: ExperimentContext, cfg: Any, run_dir: Path, cat: str) -> dict[str, Any]:
     """Train both SDF fields of one category (resuming); their records."""
-    from pipspose.commands.train_cmd import build_pips_cache
+    from pipspose.commands.train_inputs import build_pips_cache
     from pipspose.training.data import load_training_set
     from pipspose.training.distributed import DistInfo
     from pipspose.training.sdf_stage import SdfStage, meshes_for

@@ -59,3 +59,28 @@ def coordinate_mse(
         w = mask.to(sq.dtype)
     per_sym = (sq * w[:, None]).sum(-1) / w.sum(-1, keepdim=True).clamp_min(1.0)
     return per_sym.min(dim=1).values
+
+
+def symmetric_target(
+    pred: torch.Tensor, target: torch.Tensor, sym_rotations: torch.Tensor
+) -> torch.Tensor:
+    """The target under the symmetry rotation that minimises the mean squared
+    coordinate error of each object (chosen without gradient).
+
+    Args:
+        pred, target: ``(B, Q, 3)``.
+        sym_rotations: ``(B or 1, M, 3, 3)``.
+    Returns:
+        ``(B, Q, 3)``.
+
+    >>> from pipspose.geometry.symmetry import rotation_about_y
+    >>> Rs = torch.as_tensor(rotation_about_y(torch.tensor([0.0, 3.14159265]).numpy()))
+    >>> x = torch.tensor([[[1.0, 0.0, 0.0]]])
+    >>> symmetric_target(-x, x, Rs[None].float()).round().tolist()
+    [[[-1.0, 0.0, 0.0]]]
+    """
+    rot = sym_rotations.to(target).expand(target.shape[0], -1, -1, -1)
+    cand = torch.einsum("bmij,bqj->bmqi", rot, target)  # (B, M, Q, 3)
+    with torch.no_grad():
+        best = ((pred.detach()[:, None] - cand) ** 2).sum(-1).mean(-1).argmin(dim=1)
+    return cand[torch.arange(target.shape[0], device=target.device), best]

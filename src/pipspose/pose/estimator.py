@@ -41,6 +41,7 @@ from pipspose.errors import DataFormatError, DegenerateInputError, InputError
 from pipspose.geometry.camera import backproject
 from pipspose.nn.colour import ColourPointFeatures, rgb_input_dim, sample_colour_features
 from pipspose.pose.calibration import read_calibration
+from pipspose.pose.inputs import check_point_batch
 from pipspose.pose.predict import box_extents, fit_similarities
 from pipspose.pose.queries import (
     MIN_QUERIES,
@@ -50,6 +51,7 @@ from pipspose.pose.queries import (
     perturb_queries,
     select_queries,
 )
+from pipspose.pose.run_models import load_run_models, sampler_path
 from pipspose.pose.settings import read_settings
 from pipspose.pose.uncertainty import summarize_covariance
 from pipspose.utils.device import check_device
@@ -219,77 +221,6 @@ class PoseEstimate:
         return M
 
 
-def _check_points(points: object, min_points: int) -> torch.Tensor:
-    if not isinstance(points, torch.Tensor):
-        raise InputError(f"points must be a torch.Tensor (B, N, 3), got {type(points).__name__}")
-    if points.dim() != 3 or points.shape[-1] != 3 or points.shape[0] < 1:
-        raise InputError(f"points must have shape (B, N, 3) with B >= 1, got {tuple(points.shape)}")
-    if not points.is_floating_point():
-        raise InputError(f"points must be floating point, got dtype {points.dtype}")
-    bad = ~torch.isfinite(points).all(-1)
-    if bool(bad.any()):
-        b = int(torch.nonzero(bad)[0, 0])
-        raise InputError(
-            f"points contains {int(bad.sum())} point(s) with NaN or inf (first in batch "
-            f"item {b}); drop invalid depth before estimating"
-        )
-    if points.shape[1] < min_points:
-        raise DegenerateInputError(
-            f"points has N={points.shape[1]} points per object; the estimator needs at "
-            f"least {min_points}"
-        )
-    return points
-
-
-def sampler_path(folder: str | Path, stage: dict[str, Any]) -> Path:
-    """The checkpoint of the sampler a student was trained on, from its stage record:
-    ``<folder>/sampler_no_c/checkpoint.pt`` for the ``pips_s_no_c`` strategy (the
-    ablation's PIPS-S without PIPS-C, which gates every voxel at test time too), else
-    ``<folder>/sampler/checkpoint.pt``."""
-    from pipspose.training.stages import sampler_folder
-
-    return Path(folder) / sampler_folder(str(stage.get("strategy", ""))) / "checkpoint.pt"
-
-
-def load_run_models(
-    folder: str | Path, device: torch.device, student: str = "student"
-) -> tuple[nn.Module, nn.Module | None, dict[str, Any]]:
-    """The student field, the sampler and the student's stage record of one category
-    folder of a run (``<folder>/<student>/checkpoint.pt``, and the sampler the student was
-    trained on, :func:`sampler_path`: ``<folder>/sampler/checkpoint.pt``, or
-    ``sampler_no_c/`` for the w/o-PIPS-C ablation's student).
-    ``student`` names a baseline field folder (``field_dense`` ...) or ``teacher``
-    instead of the student; the returned record is the stage config (``data``,
-    ``strategy``...). A missing sampler is returned as ``None`` (fields that query the
-    cube or the observed points do not use it; :meth:`PoseEstimator.from_run` says when
-    one is needed).
-
-    Raises:
-        DataFormatError: the field's checkpoint is missing (naming the command that makes
-            it), or a checkpoint is corrupt or of the wrong kind.
-    """
-    from pipspose.models.sampler import load_sampler
-    from pipspose.training.checkpoint import load_checkpoint
-    from pipspose.training.stages import load_field
-
-    folder = Path(folder)
-    paths = {"student": folder / student / "checkpoint.pt"}
-    if not paths["student"].is_file():
-        raise DataFormatError(
-            paths["student"], "missing student checkpoint; make it with `pipspose train student`"
-        )
-    field = load_field(paths["student"], map_location=device)
-    stage = load_checkpoint(paths["student"], map_location="cpu").config["stage"]
-    data = stage.get("data")
-    if not isinstance(data, dict) or "num_points" not in data:
-        raise DataFormatError(paths["student"], "config.stage.data.num_points is missing")
-    paths["sampler"] = sampler_path(folder, stage)
-    if not paths["sampler"].is_file():
-        return field, None, stage
-    sampler = load_sampler(paths["sampler"], map_location=device)
-    return field, sampler.to(device).eval(), stage
-
-
 class PoseEstimator(nn.Module):
     """The PIPS pose estimator: a sampler, a student field and a fit configuration.
 
@@ -437,7 +368,7 @@ class PoseEstimator(nn.Module):
             InputError: bad shape, NaN/inf points.
             DegenerateInputError: too few points, or no consistent pose (names the item).
         """
-        points = _check_points(points, MIN_QUERIES)
+        points = check_point_batch(points, MIN_QUERIES)
         t0 = time.perf_counter()
         sel = self._select(points)
         t1 = time.perf_counter()
@@ -453,7 +384,7 @@ class PoseEstimator(nn.Module):
         ``points (B, N, 3)`` (``config.queries``; the dense cube and the test-time
         perturbation draw from a generator seeded with ``config.seed``, so a call
         repeats :meth:`estimate`'s points for the same batch)."""
-        return self._select(_check_points(points, MIN_QUERIES))
+        return self._select(check_point_batch(points, MIN_QUERIES))
 
     def _select(self, points: torch.Tensor) -> QuerySelection:
         cfg = self.config

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 from PIL import Image
 
 from pipspose.errors import DataFormatError, DegenerateInputError, InputError
@@ -41,6 +42,7 @@ from pipspose.geometry.camera import intrinsics_from_json
 
 __all__ = [
     "DEPTH_ENCODINGS",
+    "check_point_batch",
     "Frame",
     "InputLimits",
     "check_intrinsics_plausible",
@@ -558,3 +560,28 @@ def load_frame(
     if name is None:
         name = Path(depth).stem if isinstance(depth, (str, Path)) else "frame"
     return Frame(img, depth_m, sel, Kn, name, src, how)
+
+
+def check_point_batch(points: object, min_points: int) -> torch.Tensor:
+    """``points`` as the estimator takes them, ``(B, N, 3)`` finite floats with
+    ``N >= min_points``, or an :class:`InputError` / :class:`DegenerateInputError`
+    saying what is wrong."""
+    if not isinstance(points, torch.Tensor):
+        raise InputError(f"points must be a torch.Tensor (B, N, 3), got {type(points).__name__}")
+    if points.dim() != 3 or points.shape[-1] != 3 or points.shape[0] < 1:
+        raise InputError(f"points must have shape (B, N, 3) with B >= 1, got {tuple(points.shape)}")
+    if not points.is_floating_point():
+        raise InputError(f"points must be floating point, got dtype {points.dtype}")
+    bad = ~torch.isfinite(points).all(-1)
+    if bool(bad.any()):
+        b = int(torch.nonzero(bad)[0, 0])
+        raise InputError(
+            f"points contains {int(bad.sum())} point(s) with NaN or inf (first in batch "
+            f"item {b}); drop invalid depth before estimating"
+        )
+    if points.shape[1] < min_points:
+        raise DegenerateInputError(
+            f"points has N={points.shape[1]} points per object; the estimator needs at "
+            f"least {min_points}"
+        )
+    return points

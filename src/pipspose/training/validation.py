@@ -19,21 +19,10 @@ from pipspose.evaluation.pose_errors import pose_errors
 from pipspose.geometry.ransac import ransac_similarity
 from pipspose.geometry.rotations import geodesic_angle
 from pipspose.geometry.symmetry import NOCS_CLASS_IDS
+from pipspose.losses.field import symmetric_target
 from pipspose.training.data import TrainingSet
 
-__all__ = ["observed_coord_rms", "validation_metrics"]
-
-
-def _symmetric_target(
-    pred: torch.Tensor, target: torch.Tensor, sym: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per object the symmetry rotation (of ``sym (B or 1, M, 3, 3)``) that brings the
-    target nearest the prediction: the target ``(B, Q, 3)`` and the index ``(B,)``."""
-    rot = sym.to(target).expand(target.shape[0], -1, -1, -1)
-    cand = torch.einsum("bmij,bqj->bmqi", rot, target)
-    best = ((pred[:, None] - cand) ** 2).sum(-1).mean(-1).argmin(dim=1)
-    ar = torch.arange(target.shape[0])
-    return cand[ar, best], best
+__all__ = ["validation_metrics"]
 
 
 def validation_metrics(
@@ -67,7 +56,7 @@ def validation_metrics(
         pts = d.points.to(device)
         coords = model(pts, pts).coords.detach().cpu().to(torch.float32)
         target = canonical_coordinates(d.points, d.R, d.t, d.s)
-        tgt, _ = _symmetric_target(coords, target, d.sym_rotations)
+        tgt = symmetric_target(coords, target, d.sym_rotations)
         total += float(((coords - tgt) ** 2).sum(-1).sum())
         count += int(tgt.shape[0] * tgt.shape[1])
         if not pose:
@@ -106,10 +95,3 @@ def validation_metrics(
         out["cm_median"] = float(cm.median())
         out["5deg5cm"] = float(((deg <= 5) & (cm <= 5)).float().mean())
     return out
-
-
-def observed_coord_rms(
-    model: torch.nn.Module, data: TrainingSet, device: torch.device | str = "cpu"
-) -> float:
-    """The ``coord_rms`` of :func:`validation_metrics` alone."""
-    return validation_metrics(model, data, device, pose=False)["coord_rms"]
