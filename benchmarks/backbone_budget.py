@@ -48,6 +48,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--prop", default="64,64")
     ap.add_argument("--head", default="128,128")
     ap.add_argument("--group", default="I")
+    ap.add_argument(
+        "--global-context", action="store_true", help="vn: the global-concatenation layer"
+    )
     ap.add_argument("--support", type=int, default=7)
     ap.add_argument("--n", type=int, default=384, help="observed points N (pool 2N)")
     ap.add_argument("--q", type=int, default=512, help="queries per object and step")
@@ -74,6 +77,8 @@ def main(argv: list[str] | None = None) -> int:
         head_hidden=_ints(a.head),
         input_scale=data.diagonal / 2,
     )
+    if a.global_context:
+        kw.update(global_context=True)
     if a.backbone == "so3":
         kw.update(group=a.group, num_support=a.support)
     cfg = field_preset("tiny").replace(**kw)

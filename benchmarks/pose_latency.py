@@ -131,7 +131,8 @@ def main(argv: list[str] | None = None) -> int:
     models: list[tuple[str, PoseEstimator, list[torch.Tensor]]] = []
     count = args.repeats + args.warmup
     if args.run:
-        from pipspose.commands.eval_run import find_categories, synth_samples
+        from pipspose.runs.evaluate import synth_samples
+        from pipspose.runs.run_folder import find_categories
 
         cat = args.category or find_categories(Path(args.run))[0]
         est = PoseEstimator.from_run(args.run, category=cat)

@@ -44,8 +44,8 @@ from typing import Any
 
 import torch
 
-from pipspose.commands.train_cmd import build_pips_cache
 from pipspose.configs.run_presets import RunConfig, run_preset
+from pipspose.runs.train import build_pips_cache
 from pipspose.training.data import TrainingSet, load_training_set
 from pipspose.training.distributed import DistInfo
 from pipspose.training.pseudo_gt import compute_pseudo_gt

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 
 from pipspose import __version__
 from pipspose.errors import PipsposeError
+from pipspose.utils.threads import command_threads
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -33,8 +34,9 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=None,
         metavar="N",
-        help="torch CPU threads (default: torch's choice; 1 is much faster on a CPU "
-        "shared with other jobs, see docs/performance.md)",
+        help="CPU threads of torch and OpenMP (default: 1, or OMP_NUM_THREADS when you set "
+        "it; one thread keeps the small presets fast on a CPU shared with other jobs, "
+        "see docs/performance.md)",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for add_parser in COMMAND_GROUPS:
@@ -51,13 +53,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(levelname)s %(name)s: %(message)s",
     )
     try:
-        if args.torch_threads is not None:
-            if args.torch_threads < 1:
-                raise PipsposeError(f"--threads must be >= 1, got {args.torch_threads}")
-            import torch
-
-            torch.set_num_threads(args.torch_threads)
-        rc = args.func(args)
+        with command_threads(args.torch_threads):
+            rc = args.func(args)
     except PipsposeError as err:
         print(f"pipspose {args.command}: error: {err}", file=sys.stderr)
         return 2

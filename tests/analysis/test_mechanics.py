@@ -20,9 +20,9 @@ from pipspose.analysis.mechanics import (
     summarize_records,
 )
 from pipspose.cli import main
-from pipspose.commands.train_cmd import run_training
 from pipspose.errors import DataFormatError, InputError
 from pipspose.models.sampler import load_sampler
+from pipspose.runs.train import run_training
 from pipspose.training.data import load_training_set
 from pipspose.training.pseudo_gt import load_pseudo_gt
 from tests.training.conftest import make_mini_dataset, small_run_config

@@ -16,6 +16,7 @@ from tests.training.conftest import make_mini_dataset
     "extra",
     [
         ["--backbone", "vn", "--channels", "8,8,16", "--k", "6"],
+        ["--backbone", "vn", "--channels", "8,8,16", "--k", "6", "--global-context"],
         ["--backbone", "gcn3d", "--channels", "8,8,8,8,8", "--k", "4"],
     ],
 )

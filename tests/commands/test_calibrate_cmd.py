@@ -12,11 +12,11 @@ import pytest
 import torch
 
 from pipspose.cli import main
-from pipspose.commands.eval_run import TEST_SPLITS, evaluate_synth
 from pipspose.errors import DataFormatError
 from pipspose.pose.api import Prediction
 from pipspose.pose.calibration import CALIBRATION_FILE
 from pipspose.pose.estimator import PoseEstimator
+from pipspose.runs.evaluate import TEST_SPLITS, evaluate_synth
 from tests.commands.mini_run import N_POINTS, make_mini_data, make_random_run
 
 

@@ -53,7 +53,12 @@ def test_rerun_reuses_every_finished_step(demo: tuple[Path, dict]) -> None:
         DemoConfig(out, max_steps=2, workers=1, frames=1, report=False, progress=False)
     )
     assert {p: p.stat().st_mtime_ns for p in files} == before
-    assert summary["wall_s"]["train_pips"] < 5.0
+    calls = json.loads((out / "demo_times.json").read_text())["calls"]
+    assert calls[-1]["wall_s"]["train_pips"] < 5.0  # the rerun itself did nothing
+    # the summary covers both calls
+    assert summary["calls"] == len(calls) >= 2
+    total = sum(c["wall_s"]["train_pips"] for c in calls)
+    assert summary["wall_s"]["train_pips"] == pytest.approx(total, abs=0.01)
 
 
 def test_bad_flags_are_refused_with_one_line(capsys: pytest.CaptureFixture[str]) -> None:
@@ -62,4 +67,38 @@ def test_bad_flags_are_refused_with_one_line(capsys: pytest.CaptureFixture[str])
     assert main(["demo", "--out", "x", "--workers", "0"]) == 2
     assert "--workers must be >= 1" in capsys.readouterr().err
     assert main(["--threads", "0", "demo", "--out", "x"]) == 2
-    assert "--threads must be >= 1" in capsys.readouterr().err
+    assert "--threads must be an int >= 1" in capsys.readouterr().err
+
+
+def test_an_interrupted_call_counts_in_the_totals(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Interrupt the training of a demo, rerun it: demo_summary.json's times cover both
+    calls (the interrupted one included), not only the resumed part."""
+    import time
+
+    from pipspose.data.synthetic import generate
+    from pipspose.runs import evaluate, train
+
+    monkeypatch.setattr(generate, "generate_dataset", lambda *a, **k: None)
+    monkeypatch.setattr(evaluate, "evaluate_synth", lambda *a, **k: {"count": 0})
+    calls = {"n": 0}
+
+    def training(*a, **k):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        time.sleep(0.2)
+        if calls["n"] == 1:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(train, "run_training", training)
+    cfg = DemoConfig(tmp_path, max_steps=2, workers=1, report=False, progress=False)
+    with pytest.raises(KeyboardInterrupt):
+        run_demo(cfg)
+    first = json.loads((tmp_path / "demo_times.json").read_text())["calls"]
+    assert len(first) == 1 and first[0]["interrupted"]
+    assert first[0]["wall_s"]["train_pips"] >= 0.2
+    summary = run_demo(cfg)
+    assert summary["calls"] == 2
+    # 0.2 s interrupted + 0.2 s resumed for the PIPS stages, 0.2 s for the baseline
+    assert summary["wall_s"]["train_pips"] >= 0.4
+    assert summary["wall_s"]["total"] >= 0.6

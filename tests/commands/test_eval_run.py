@@ -13,16 +13,16 @@ import numpy as np
 import pytest
 
 from pipspose.cli import main
-from pipspose.commands.eval_export import bop_estimates, nocs_records
-from pipspose.commands.eval_run import (
+from pipspose.data.bop_io import ModelInfo
+from pipspose.evaluation.nocs_map import compute_nocs_map
+from pipspose.evaluation.nocs_results import image_result_from_dict, read_results
+from pipspose.runs.eval_export import bop_estimates, nocs_records
+from pipspose.runs.evaluate import (
     TEST_SPLITS,
     ObjectResult,
     summarize_results,
     synth_samples,
 )
-from pipspose.data.bop_io import ModelInfo
-from pipspose.evaluation.nocs_map import compute_nocs_map
-from pipspose.evaluation.nocs_results import image_result_from_dict, read_results
 from tests.commands.mini_run import N_POINTS, make_mini_data, make_random_run
 
 

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from pipspose.cli import main
-from pipspose.commands.train_cmd import run_training, student_stage_name
+from pipspose.runs.train import run_training, student_stage_name
 from pipspose.training.checkpoint import load_checkpoint
 from pipspose.training.pseudo_gt import load_pseudo_gt
 from tests.training.conftest import make_mini_dataset, small_run_config

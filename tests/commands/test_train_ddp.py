@@ -35,7 +35,7 @@ _WORKER = textwrap.dedent(
         def fail(*a, **k):
             raise RuntimeError("boom")
         pg.compute_pseudo_gt = fail
-    from pipspose.commands.train_cmd import run_training
+    from pipspose.runs.train import run_training
     from tests.training.conftest import small_run_config
     data, out, what, steps = sys.argv[1:5]
     cfg = small_run_config(Path(data), categories=("mug",), student_strategy="pips_s")

@@ -25,6 +25,7 @@ import torch
 from pipspose.cli import main
 from pipspose.configs import run_presets
 from pipspose.configs.run_presets import RunConfig
+from pipspose.runs.train_summary import stage_totals
 from pipspose.training.checkpoint import load_checkpoint
 from pipspose.training.pseudo_gt import load_pseudo_gt
 from pipspose.training.trainer import TrainerConfig
@@ -345,8 +346,11 @@ def test_a_stopped_call_keeps_the_records_of_its_finished_stages(
     entries = json.loads((tmp_path / "run" / "train_summary.json").read_text())
     assert len(entries) == 1
     stages = [r["stage"] for r in entries[0]["rows"]]
-    assert stages == ["load", "teacher", "pseudo_gt"]
+    # the stopped stage is recorded too, with its time, so totals cover the whole run
+    assert stages == ["load", "teacher", "pseudo_gt", "sampler"]
     assert entries[0]["rows"][1]["wall_s"] > 0
+    stopped = entries[0]["rows"][3]
+    assert stopped["interrupted"] and stopped["wall_s"] > 0
     # The rerun finishes and adds one entry of its own (the teacher skipped).
     monkeypatch.undo()
     monkeypatch.setitem(run_presets.RUN_PRESETS, "tiny", fast_preset(data))
@@ -355,3 +359,8 @@ def test_a_stopped_call_keeps_the_records_of_its_finished_stages(
     assert len(entries) == 2 and entries[0]["call"] != entries[1]["call"]
     rerun = {r["stage"]: r for r in entries[1]["rows"]}
     assert rerun["teacher"]["skipped"] and "student" in rerun
+    totals = {t["stage"]: t for t in stage_totals(entries)}
+    assert totals["sampler"]["calls"] == 2 and not totals["sampler"]["interrupted"]
+    both = stopped["wall_s"] + rerun["sampler"]["wall_s"]
+    assert totals["sampler"]["wall_s"] == pytest.approx(both)
+    assert totals["teacher"]["calls"] == 1  # skipped in the rerun: adds nothing

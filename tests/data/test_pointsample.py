@@ -76,3 +76,17 @@ def test_bad_input(args: tuple, message: str) -> None:
 def test_random_indices_distinct() -> None:
     idx = random_indices(10, 10, torch.Generator().manual_seed(0)).tolist()
     assert sorted(idx) == list(range(10))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_numpy_fps_loop_picks_what_the_numba_kernel_picks(seed: int) -> None:
+    """The first calls of a process use the numpy loop (no numba start-up), later ones
+    the kernel: both must pick the same indices, ties (repeated points) included."""
+    from pipspose.data.pointsample import _fps_kernel, _fps_loop
+
+    rng = np.random.default_rng(seed)
+    pts = rng.normal(size=(700, 3))
+    pts[350:] = pts[:350]  # every point twice: ties at every pick
+    a = _fps_loop(pts, 5, 300)
+    b = _fps_kernel()(np.ascontiguousarray(pts), 5, 300)
+    assert np.array_equal(a, b)

@@ -63,7 +63,7 @@ def _fake_training(calls: list):
     """A run_training stand-in that records calls and writes finished-looking stages."""
 
     def fake(cfg, what, out, device="cpu", progress=True):
-        from pipspose.commands.train_cmd import student_stage_name
+        from pipspose.runs.train import student_stage_name
 
         calls.append((what, Path(out).name, student_stage_name(cfg)))
         out = Path(out)
@@ -84,7 +84,7 @@ def _fake_training(calls: list):
 
 def test_train_variant_shares_stages(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     calls: list = []
-    monkeypatch.setattr("pipspose.commands.train_cmd.run_training", _fake_training(calls))
+    monkeypatch.setattr("pipspose.runs.train.run_training", _fake_training(calls))
     ctx = _ctx(tmp_path)
     run, name, wall = common.train_variant(ctx, tmp_path, 0, "dense", student_strategy="dense")
     assert run == ctx.work_dir / "runs" / "s0" and name == "field_dense" and wall == 1.5
@@ -212,7 +212,7 @@ def test_registry_names_and_missing_module(monkeypatch: pytest.MonkeyPatch) -> N
 
 def test_stale_run_folder_is_moved_aside(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     calls: list = []
-    monkeypatch.setattr("pipspose.commands.train_cmd.run_training", _fake_training(calls))
+    monkeypatch.setattr("pipspose.runs.train.run_training", _fake_training(calls))
     ctx = _ctx(tmp_path)
     base = common.base_config(ctx, tmp_path, 0)
     run = ctx.work_dir / "runs" / "s0"

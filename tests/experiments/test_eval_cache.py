@@ -43,7 +43,7 @@ def test_fingerprint_follows_estimation_code_only(tmp_path: Path) -> None:
     code_fingerprint.cache_clear()
     second = code_fingerprint(str(pkg))
     assert second != first
-    drv = pkg / "commands" / "eval_run.py"
+    drv = pkg / "runs" / "evaluate.py"
     drv.write_text(drv.read_text() + "\n")
     code_fingerprint.cache_clear()
     assert code_fingerprint(str(pkg)) not in (first, second)
@@ -105,7 +105,7 @@ def test_evaluate_recomputes_after_a_code_change(
         return [SimpleNamespace(split="test_noise", err=float(len(calls)))]
 
     monkeypatch.setattr(common, "estimate", fake_estimate)
-    monkeypatch.setattr("pipspose.commands.eval_run.summarize_results",
+    monkeypatch.setattr("pipspose.runs.evaluate.summarize_results",
                         lambda rs: {"err": sum(r.err for r in rs), "n": len(rs)})  # fmt: skip
     ctx = common.ExperimentContext("t", "tiny", [0], tmp_path / "out", tmp_path / "work")
     first = common.evaluate(ctx, run, data, "student")

@@ -86,8 +86,8 @@ def test_classical_baseline_scores_with_the_bop_metrics(ctx):
 
 def test_records_with_the_true_pose_score_full_recall(ctx):
     """The record -> BOP estimate -> AR path used by both methods is exact."""
-    from pipspose.commands.eval_run import ObjectResult
     from pipspose.data.bop import BopDataset
+    from pipspose.runs.evaluate import ObjectResult
 
     d = instance.instance_dataset(ctx)
     ds = BopDataset(d, split="test", targets=d / "test_targets_bop19.json", n_points=64)

@@ -8,11 +8,11 @@ from pathlib import Path
 import pytest
 import torch
 
-from pipspose.commands.eval_run import evaluate_synth
-from pipspose.commands.train_cmd import resolve_config, run_training
 from pipspose.data.synthetic import generate as gen
 from pipspose.errors import DataFormatError, InputError
 from pipspose.pose.estimator import EstimatorConfig, PoseEstimator
+from pipspose.runs.evaluate import evaluate_synth
+from pipspose.runs.train import resolve_config, run_training
 from pipspose.testing import torch_threads
 
 MINI = gen.SynthPreset(

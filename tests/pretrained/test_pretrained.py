@@ -131,8 +131,8 @@ def test_bad_estimator_settings_name_the_file(tmp_path, text, match):
 def test_the_shipped_model_estimates_bottles_better_than_the_centroid(tmp_path):
     """The shipped bottle teacher on fresh frames of the cpu benchmark (seed 7): accurate
     rotation, and translation far better than the observed points' centroid."""
-    from pipspose.commands.eval_run import evaluate_synth
     from pipspose.data.synthetic import generate as gen
+    from pipspose.runs.evaluate import evaluate_synth
     from pipspose.testing import torch_threads
 
     preset = gen.SynthPreset("pt", ("bottle",), gen._frames(1, 4), instances=1, test_instances=2)

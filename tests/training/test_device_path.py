@@ -15,10 +15,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from pipspose.commands.train_cmd import run_training
 from pipspose.data.nocs import NocsDataset
 from pipspose.geometry.rotations import geodesic_angle
 from pipspose.pose.estimator import PoseEstimator
+from pipspose.runs.train import run_training
 from pipspose.training.checkpoint import load_checkpoint
 
 from .conftest import make_mini_dataset, small_run_config

@@ -13,13 +13,13 @@ import pytest
 import torch
 
 from pipspose.cli import main
-from pipspose.commands.eval_run import evaluate_synth
-from pipspose.commands.run_folder import check_run_config
-from pipspose.commands.train_cmd import run_training
 from pipspose.data.nocs import NocsDataset
 from pipspose.errors import DataFormatError, InputError
 from pipspose.nn.colour import ColourPointFeatures, colour_features, pixel_colours
 from pipspose.pose.estimator import PoseEstimator
+from pipspose.runs.evaluate import evaluate_synth
+from pipspose.runs.run_folder import check_run_config
+from pipspose.runs.train import run_training
 from pipspose.testing import torch_threads
 from pipspose.training.checkpoint import load_checkpoint
 from pipspose.training.data import load_training_set, training_set_from_samples

@@ -27,7 +27,7 @@ MINI = gen.SynthPreset(
 def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """``(run, data)`` folders of a 2-step run."""
     from pipspose.cli import main
-    from pipspose.commands.train_cmd import resolve_config, run_training
+    from pipspose.runs.train import resolve_config, run_training
 
     root = tmp_path_factory.mktemp("report_run")
     data, run = root / "data", root / "run"

@@ -26,6 +26,7 @@ from typing import Any
 
 import torch
 
+from pipspose.data.splits import TEST_SPLITS
 from pipspose.errors import DataFormatError, InputError
 from pipspose.losses.sampler import stability_loss, stability_matrix
 from pipspose.models.sampler import PipsNet, select_points
@@ -41,8 +42,6 @@ __all__ = [
     "run_mechanics",
     "format_mechanics",
 ]
-
-TEST_SPLITS = ("test_holdout_pose", "test_novel_shape", "test_occlusion", "test_noise")
 
 
 @dataclass(frozen=True)

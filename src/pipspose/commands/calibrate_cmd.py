@@ -58,12 +58,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run_calibrate(args: argparse.Namespace) -> int:
     """``pipspose calibrate``."""
-    from pipspose.commands.eval_run import asymmetric_d2, estimate_synth, estimator_key
     from pipspose.pose.calibration import (
         MIN_CALIBRATION,
         calibration_record,
         write_calibration,
     )
+    from pipspose.runs.evaluate import asymmetric_d2, estimate_synth, estimator_key
 
     if args.batch_size < 1:
         raise InputError(f"--batch-size must be >= 1, got {args.batch_size}")

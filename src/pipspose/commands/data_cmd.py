@@ -8,13 +8,13 @@ import logging
 import time
 from pathlib import Path
 
+from pipspose.configs.synth_presets import FORMATS, PRESETS
+
 log = logging.getLogger(__name__)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``pipspose data`` and its sub-commands."""
-    from pipspose.data.synthetic.generate import FORMATS, PRESETS
-
     p = sub.add_parser("data", help="generate or inspect datasets")
     dsub = p.add_subparsers(dest="data_kind", metavar="KIND", required=True)
     s = dsub.add_parser(

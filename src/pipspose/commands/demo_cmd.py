@@ -9,7 +9,8 @@ data, evaluates both on the four test subsets and writes the report::
     DIR/run/<cat>/field_dense/ the dense-random baseline student
     DIR/run/eval/<name>.json   pipspose eval synth summaries (student, field_dense)
     DIR/report/index.html      pipspose report (with its PNGs beside it)
-    DIR/demo_summary.json      wall time of every step and the headline numbers
+    DIR/demo_summary.json      wall time of every step (all calls) and the headline numbers
+    DIR/demo_times.json        the step times of each call, interrupted ones included
 
 Every step resumes: data generation and training skip what is finished, and an
 evaluation is redone only when its checkpoint is newer than its JSON, so a rerun after
@@ -22,7 +23,6 @@ import argparse
 import json
 import logging
 import platform
-import time
 from pathlib import Path
 from typing import Any
 
@@ -30,12 +30,15 @@ from pipspose.configs.run_presets import RUN_PRESETS
 from pipspose.errors import InputError
 from pipspose.utils.atomic import atomic_write_json
 from pipspose.utils.device import device_arg
+from pipspose.utils.time_ledger import TimeLedger
 
 __all__ = ["DemoConfig", "add_parser", "run_demo"]
 
 log = logging.getLogger(__name__)
 
 BASELINE = "dense"
+#: Per-call step times of the demo folder (:class:`TimeLedger`).
+TIMES_FILE = "demo_times.json"
 """Strategy of the baseline student the demo trains beside PIPS-S."""
 
 
@@ -104,67 +107,27 @@ def _stale(json_path: Path, ckpt: Path) -> bool:
 
 
 def run_demo(cfg: DemoConfig) -> dict[str, Any]:
-    """Run (or finish) the demo; returns the summary written to ``demo_summary.json``."""
-    from pipspose.commands.eval_run import evaluate_synth
-    from pipspose.commands.train_cmd import resolve_config, run_training
-    from pipspose.data.synthetic.generate import generate_dataset
-
+    """Run (or finish) the demo; returns the summary written to ``demo_summary.json``
+    (its ``wall_s`` summed over every call on ``cfg.out``, interrupted ones included:
+    ``calls`` counts them; the per-call times are in ``demo_times.json``)."""
     out = cfg.out
     out.mkdir(parents=True, exist_ok=True)
     data, run = out / "data", out / "run"
-    steps: dict[str, float] = {}
-    t_all = time.perf_counter()
-
-    t0 = time.perf_counter()
-    _say("1/5 synthetic data (tiny, NOCS layout)")
-    generate_dataset(data, "tiny", "nocs", seed=0, workers=cfg.workers, progress=cfg.progress)
-    steps["data"] = time.perf_counter() - t0
-
-    rcfg = resolve_config(cfg.preset, data, None, cfg.max_steps)
-    t0 = time.perf_counter()
-    _say(f"2/5 PIPS training at the {cfg.preset} preset: teacher, pseudo-GT, sampler, student")
-    run_training(rcfg, "all", run, cfg.device, progress=cfg.progress)
-    steps["train_pips"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    _say(f"3/5 baseline: the same field trained on {BASELINE} random queries")
-    base_cfg = rcfg.replace(student_strategy=BASELINE)
-    run_training(base_cfg, "student", run, cfg.device, progress=cfg.progress)
-    steps["train_baseline"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    _say("4/5 evaluation on the test subsets (holdout pose, novel shape, occlusion, noise)")
-    summaries: dict[str, dict[str, Any]] = {}
-    for name in ("student", f"field_{BASELINE}"):
-        js = run / "eval" / f"{name}.json"
-        ckpt = run / rcfg.categories[0] / name / "checkpoint.pt"
-        if _stale(js, ckpt):
-            payload = evaluate_synth(run, data, name, device=cfg.device, progress=cfg.progress)
-            atomic_write_json(js, payload)
-        summaries[name] = json.loads(js.read_text())
-    steps["eval"] = time.perf_counter() - t0
-
-    report_path = None
-    if cfg.report:
-        t0 = time.perf_counter()
-        _say("5/5 report")
-        try:
-            from pipspose.viz.report import write_report
-        except ImportError as err:  # the report needs the optional plotting stack
-            log.warning("report skipped: %s", err)
-        else:
-            report_path = write_report(
-                run, out / "report" / "index.html", data=data, frames=cfg.frames
-            )
-        steps["report"] = time.perf_counter() - t0
-    steps["total"] = time.perf_counter() - t_all
+    clock = TimeLedger(out / TIMES_FILE)
+    try:
+        rcfg, summaries, report_path = _demo_steps(cfg, data, run, clock)
+    except BaseException:
+        clock.close(interrupted=True)  # an interrupted call's time counts too
+        raise
+    totals = clock.close(interrupted=False)
 
     summary = {
         "preset": cfg.preset,
         "max_steps": cfg.max_steps,
         "categories": list(rcfg.categories),
         "machine": f"{platform.machine()} {platform.system()}",
-        "wall_s": {k: round(v, 2) for k, v in steps.items()},
+        "wall_s": {k: round(v, 2) for k, v in totals.items()},
+        "calls": clock.calls,
         "headline": {name: _headline(s) for name, s in summaries.items()},
         "report": str(report_path) if report_path else None,
         "run": str(run),
@@ -173,6 +136,54 @@ def run_demo(cfg: DemoConfig) -> dict[str, Any]:
     atomic_write_json(out / "demo_summary.json", summary)
     _print_summary(summary)
     return summary
+
+
+def _demo_steps(
+    cfg: DemoConfig, data: Path, run: Path, clock: TimeLedger
+) -> tuple[Any, dict[str, dict[str, Any]], Path | None]:
+    """The five steps of the demo, each timed by ``clock``."""
+    from pipspose.data.synthetic.generate import generate_dataset
+    from pipspose.runs.evaluate import evaluate_synth
+    from pipspose.runs.train import resolve_config, run_training
+
+    _say("1/5 synthetic data (tiny, NOCS layout)")
+    with clock.step("data"):
+        generate_dataset(data, "tiny", "nocs", seed=0, workers=cfg.workers, progress=cfg.progress)
+
+    rcfg = resolve_config(cfg.preset, data, None, cfg.max_steps)
+    _say(f"2/5 PIPS training at the {cfg.preset} preset: teacher, pseudo-GT, sampler, student")
+    with clock.step("train_pips"):
+        run_training(rcfg, "all", run, cfg.device, progress=cfg.progress)
+
+    _say(f"3/5 baseline: the same field trained on {BASELINE} random queries")
+    with clock.step("train_baseline"):
+        base_cfg = rcfg.replace(student_strategy=BASELINE)
+        run_training(base_cfg, "student", run, cfg.device, progress=cfg.progress)
+
+    _say("4/5 evaluation on the test subsets (holdout pose, novel shape, occlusion, noise)")
+    summaries: dict[str, dict[str, Any]] = {}
+    with clock.step("eval"):
+        for name in ("student", f"field_{BASELINE}"):
+            js = run / "eval" / f"{name}.json"
+            ckpt = run / rcfg.categories[0] / name / "checkpoint.pt"
+            if _stale(js, ckpt):
+                payload = evaluate_synth(run, data, name, device=cfg.device, progress=cfg.progress)
+                atomic_write_json(js, payload)
+            summaries[name] = json.loads(js.read_text())
+
+    report_path = None
+    if cfg.report:
+        _say("5/5 report")
+        with clock.step("report"):
+            try:
+                from pipspose.viz.report import write_report
+            except ImportError as err:  # the report needs the optional plotting stack
+                log.warning("report skipped: %s", err)
+            else:
+                report_path = write_report(
+                    run, cfg.out / "report" / "index.html", data=data, frames=cfg.frames
+                )
+    return rcfg, summaries, report_path
 
 
 _KEYS = (
@@ -211,6 +222,7 @@ def _print_summary(summary: dict[str, Any]) -> None:
         f"\nwall time {w['total']:.0f} s ("
         + ", ".join(f"{k} {v:.0f} s" for k, v in w.items() if k != "total")
         + ")"
+        + (f", over {summary['calls']} calls" if summary.get("calls", 1) > 1 else "")
     )
     print(f"run: {summary['run']}   data: {summary['data']}")
     if summary["report"]:

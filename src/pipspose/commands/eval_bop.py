@@ -6,11 +6,13 @@ import argparse
 import json
 import logging
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pipspose.errors import InputError
-from pipspose.evaluation.bop_ar import BopScores, evaluate_bop19
 from pipspose.utils.atomic import atomic_write_bytes
+
+if TYPE_CHECKING:  # the metric code imports torch: only when a command runs
+    from pipspose.evaluation.bop_ar import BopScores
 
 log = logging.getLogger(__name__)
 
@@ -81,10 +83,12 @@ def format_scores(s: BopScores) -> str:
 def run(args: argparse.Namespace) -> int:
     """Score (with ``--run``: estimate and write the CSV first), print, and optionally
     write JSON (atomically)."""
+    from pipspose.evaluation.bop_ar import evaluate_bop19
+
     if args.run is not None or args.data is not None:
         if args.dataset is not None or args.results is not None:
             raise InputError("give either --dataset/--results or --run/--data, not both")
-        from pipspose.commands.eval_export import predict_bop
+        from pipspose.runs.eval_export import predict_bop
 
         args.results = str(predict_bop(args))
         args.dataset = args.data

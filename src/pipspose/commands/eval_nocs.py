@@ -7,14 +7,15 @@ import json
 import logging
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from pipspose.errors import InputError
-from pipspose.evaluation.nocs_map import HEADLINE_KEYS, NocsMapResult, compute_nocs_map
-from pipspose.evaluation.nocs_results import read_results
 from pipspose.utils.atomic import atomic_write_text
+
+if TYPE_CHECKING:  # the metric code is imported only when a command runs
+    from pipspose.evaluation.nocs_map import NocsMapResult
 
 log = logging.getLogger(__name__)
 
@@ -90,6 +91,8 @@ def _fmt(x: float | None) -> str:
 
 def format_table(r: NocsMapResult) -> str:
     """The per-class headline table, with the settings that produced it."""
+    from pipspose.evaluation.nocs_map import HEADLINE_KEYS
+
     matching = (
         f"pose matched only among pairs matched at IoU {r.iou_pose_threshold:g} (standard)"
         if r.use_matches_for_pose
@@ -144,10 +147,13 @@ def result_to_json(r: NocsMapResult, source: str) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     """Read (or, with ``--run``, estimate and write), score, print; optionally write JSON."""
+    from pipspose.evaluation.nocs_map import compute_nocs_map
+    from pipspose.evaluation.nocs_results import read_results
+
     if getattr(args, "run", None) is not None or getattr(args, "data", None) is not None:
         if args.results is not None:
             raise InputError("give either RESULTS or --run RUN --data DIR, not both")
-        from pipspose.commands.eval_export import predict_nocs
+        from pipspose.runs.eval_export import predict_nocs
 
         args.results = str(predict_nocs(args))
     if args.results is None:

@@ -226,7 +226,7 @@ def _check_args(args: argparse.Namespace, frames: list[FrameFiles]) -> None:
 
 
 def _resolve_category(run: Path, category: str | None, student: str) -> str:
-    from pipspose.commands.eval_run import find_categories
+    from pipspose.runs.run_folder import find_categories
 
     trained = find_categories(run, student)
     if category is None:

@@ -13,15 +13,15 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from pipspose.configs.groups import GROUP_ORDERS
 from pipspose.errors import InputError
-from pipspose.geometry.rotations import GROUP_ORDERS
 
 __all__ = ["FIELD_PRESETS", "LATER_KEYS", "FieldConfig", "field_preset"]
 
 #: FieldConfig settings added after checkpoints were first written, with their default
 #: (the behaviour every older checkpoint had): :meth:`FieldConfig.to_dict` leaves them
 #: out at that value.
-LATER_KEYS: dict[str, Any] = {"input_scale": 0.0}
+LATER_KEYS: dict[str, Any] = {"input_scale": 0.0, "global_context": False}
 
 _BACKBONES = ("so3", "gcn3d", "vn")
 _UNCERTAINTIES = ("anisotropic", "scalar", "none")
@@ -99,6 +99,12 @@ class FieldConfig:
     own RMS radius (shrinks when the object is occluded, so the field sees another
     scale), > 0 a fixed length, e.g. half the category's mean box diagonal (what the
     training stages set: occlusion then changes nothing but which points are seen)."""
+
+    global_context: bool = False
+    """vn only: after the edge convolutions, concatenate the mean-pooled (global) VN
+    feature to every point's feature and mix again, so each point's canonical
+    coordinate can depend on the whole visible part, not only on its neighbourhood and
+    its offset from the centroid (which moves under occlusion and new views)."""
 
     rgb_dim: int = 0
     """Channels of the per-point RGB features passed to ``forward`` (0: no RGB)."""
@@ -236,13 +242,16 @@ FIELD_PRESETS: dict[str, FieldConfig] = {
         head_hidden=(128, 128),
     ),
     # vn: the CPU default (docs/decisions.md, "Backbone"): three VN edge convolutions on
-    # one kNN graph (K = 12), exactly SO(3)-equivariant, ~90 k parameters, ~0.25 s per
-    # training step at batch 8 x 384 points x 512 queries on one core.
+    # one kNN graph (K = 20) and the global-context layer, exactly SO(3)-equivariant,
+    # ~106 k parameters, ~0.67 CPU-s per training step at batch 8 x 384 points x 512
+    # queries on one core. At ~8 CPU-min on bottle (benchmarks/backbone_budget.py) the
+    # pair took occlusion coord_rms from 0.199 (K = 12, no context) to 0.130.
     "vn": FieldConfig(
         backbone="vn",
         num_points=384,
         channels=(16, 32, 32, 64),
-        neighbors=12,
+        neighbors=20,
+        global_context=True,
         prop_channels=(64, 64),
         head_hidden=(128, 128),
     ),

@@ -18,12 +18,12 @@ from dataclasses import dataclass
 from dataclasses import field as dc_field
 from typing import Any
 
+from pipspose.configs.augment_config import CloudAugment
 from pipspose.configs.field_presets import FieldConfig, field_preset
+from pipspose.configs.rgb_inputs import rgb_input_dim
+from pipspose.configs.sampler_presets import SamplerConfig, sampler_preset
+from pipspose.configs.trainer_config import TrainerConfig
 from pipspose.errors import InputError
-from pipspose.models.sampler import SamplerConfig, sampler_preset
-from pipspose.nn.colour import rgb_input_dim
-from pipspose.training.augment import CloudAugment
-from pipspose.training.trainer import TrainerConfig
 
 __all__ = ["LEGACY_DEFAULTS", "RUN_PRESETS", "RunConfig", "run_preset"]
 
@@ -43,7 +43,12 @@ LEGACY_DEFAULTS: dict[str, Any] = {
     "val_data": "",
 }
 
-_STRATEGIES = ("dense", "near_surface", "observed", "pips_c", "pips_s", "pips_s_no_c")
+#: Query strategies of a student field (the ablation's switch) and those that need the
+#: PIPS sampler.
+STRATEGIES = ("dense", "near_surface", "observed", "pips_c", "pips_s", "pips_s_no_c")
+PIPS_STRATEGIES = ("pips_c", "pips_s", "pips_s_no_c")
+#: What ``pipspose train`` can run: one stage, or all three in order.
+TRAIN_WHAT = ("teacher", "sampler", "student", "all")
 _UNCERTAINTIES = ("anisotropic", "scalar", "none")
 
 
@@ -147,9 +152,9 @@ class RunConfig:
             raise InputError(f"fmt must be 'nocs' or 'bop', got {self.fmt!r}")
         if not self.categories or not all(isinstance(c, str) and c for c in self.categories):
             raise InputError(f"categories must be non-empty names, got {self.categories!r}")
-        if self.student_strategy not in _STRATEGIES:
+        if self.student_strategy not in STRATEGIES:
             raise InputError(
-                f"student_strategy must be one of {list(_STRATEGIES)}, got {self.student_strategy!r}"
+                f"student_strategy must be one of {list(STRATEGIES)}, got {self.student_strategy!r}"
             )
         if self.student_uncertainty not in _UNCERTAINTIES:
             raise InputError(

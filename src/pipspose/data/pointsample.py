@@ -76,8 +76,34 @@ def _fps_torch(points: torch.Tensor, first: int, k: int) -> torch.Tensor:
     return idx
 
 
+#: FPS calls of this process answered by the numpy loop before the numba kernel is
+#: loaded: loading it costs ~0.6 s (its on-disk cache), the numpy loop ~10 ms a cloud of
+#: 2500 points (the kernel ~2 ms), so one ``pipspose predict`` never pays for numba and
+#: a training set's thousands of clouds do, once.
+NUMPY_FPS_CALLS = 64
+_calls = {"fps": 0}
+
+
 def _fps_numpy(pts: np.ndarray, first: int, k: int) -> np.ndarray:
-    return _fps_kernel()(np.ascontiguousarray(pts, dtype=np.float64), first, k)
+    pts = np.ascontiguousarray(pts, dtype=np.float64)
+    _calls["fps"] += 1
+    if _calls["fps"] > NUMPY_FPS_CALLS:
+        return _fps_kernel()(pts, first, k)
+    return _fps_loop(pts, first, k)
+
+
+def _fps_loop(pts: np.ndarray, first: int, k: int) -> np.ndarray:
+    """The kernel's arithmetic, vectorised over the points (bit-identical picks)."""
+    x, y, z = (np.ascontiguousarray(pts[:, i]) for i in range(3))
+    idx = np.empty(k, dtype=np.int64)
+    dist = np.full(pts.shape[0], np.inf)
+    nxt = first
+    for i in range(k):
+        idx[i] = nxt
+        dx, dy, dz = x - x[nxt], y - y[nxt], z - z[nxt]
+        np.minimum(dist, dx * dx + dy * dy + dz * dz, out=dist)
+        nxt = int(np.argmax(dist))  # the first maximum, as the kernel's strict >
+    return idx
 
 
 @functools.cache

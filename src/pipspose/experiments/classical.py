@@ -17,7 +17,7 @@ point cloud ``M`` in metres, centred at its box centre):
 3. refinement: point-to-point ICP (inlier distance 1 voxel) from the RANSAC pose.
 
 The result is a rigid ``T`` with ``x_cam = T (s x)``, written as the learned estimator's
-record (:class:`pipspose.commands.eval_run.ObjectResult`, ``M_pred = [s R_T | t_T]``),
+record (:class:`pipspose.runs.evaluate.ObjectResult`, ``M_pred = [s R_T | t_T]``),
 so the same metric code scores both.
 
 **Scale at category level** (the model's size is unknown): the mean shape (canonical,
@@ -267,7 +267,7 @@ def category_mean_shape(
 def _record(
     sample: Any, split: str, M: np.ndarray, extents: np.ndarray, fitness: float, secs: float
 ) -> Any:
-    from pipspose.commands.eval_run import ObjectResult
+    from pipspose.runs.evaluate import ObjectResult
 
     return ObjectResult(sample, split, M, np.asarray(extents, np.float64), np.eye(6), 0, 0,
                         "classical", float(fitness), (0.0, 0.0, secs))  # fmt: skip
@@ -282,7 +282,7 @@ def estimate_classical(
     scales: tuple[float, ...],
     cfg: ClassicalConfig = ClassicalConfig(),
 ) -> Any:
-    """One object's :class:`~pipspose.commands.eval_run.ObjectResult`: the best of the
+    """One object's :class:`~pipspose.runs.evaluate.ObjectResult`: the best of the
     registrations of ``model_canonical (M, 3) x diagonal x factor`` over ``scales``."""
     t0 = time.perf_counter()
     best: tuple[tuple[float, float], np.ndarray, float, float] | None = None
@@ -306,8 +306,8 @@ def evaluate_classical(ctx: Any, data: Path, splits: list[str] | None = None) ->
     for the context's categories (default: the run preset's)."""
     import torch
 
-    from pipspose.commands.eval_run import _default_splits, summarize_results, synth_samples
     from pipspose.experiments.common import base_config
+    from pipspose.runs.evaluate import _default_splits, summarize_results, synth_samples
     from pipspose.training.data import load_training_set
 
     require_open3d()

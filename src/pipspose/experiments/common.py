@@ -280,7 +280,7 @@ def _retire_if_stale(run_dir: Path, cfg: RunConfig) -> None:
     """Move a run folder made with another config (the code's presets changed since)
     aside to ``<name>.stale-<k>`` so training starts afresh; nothing is deleted. Step
     counts and student switches may differ (``run_training`` resumes across those)."""
-    from pipspose.commands.run_folder import check_run_config
+    from pipspose.runs.run_folder import check_run_config
 
     try:
         check_run_config(run_dir, cfg)
@@ -314,7 +314,7 @@ def train_variant(
         ``(run_dir, student_stage_name, wall_s)``: ``wall_s`` is the recorded training
         time of the student stage (summed over resumed calls), not this call's time.
     """
-    from pipspose.commands.train_cmd import run_training, student_stage_name
+    from pipspose.runs.train import run_training, student_stage_name
 
     fmt = str(run_overrides.pop("fmt", "nocs"))
     base = base_config(ctx, data, seed, fmt)
@@ -429,7 +429,7 @@ def estimate(
     student ``student_name`` of ``run``; a list of ``eval_run.ObjectResult``.
     ``overrides`` are :class:`~pipspose.pose.estimator.EstimatorConfig` fields
     (``query_noise``, ``query_dropout``, ``ransac_iters`` ...)."""
-    from pipspose.commands.eval_run import _default_splits, estimate_samples, synth_samples
+    from pipspose.runs.evaluate import _default_splits, estimate_samples, synth_samples
 
     run, data = Path(run), Path(data)
     ests = {c: _load_estimator(run, c, student_name, ctx.device, dict(overrides or {})) for c in
@@ -454,7 +454,7 @@ def evaluate(
     in ``RUN/eval/exp_<student>[_<hash of overrides>].json`` under
     :func:`~pipspose.experiments.eval_cache.student_eval_key` (data, splits, overrides,
     checkpoint mtimes, estimation code)."""
-    from pipspose.commands.eval_run import summarize_results
+    from pipspose.runs.evaluate import summarize_results
 
     run, data = Path(run), Path(data)
     cats = _trained_categories(run, student_name)

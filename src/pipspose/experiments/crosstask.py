@@ -68,7 +68,7 @@ def read_curve(log_csv: Path, name: str = "eval_sdf_l1") -> tuple[list[int], lis
 
 def _train_sdf(ctx: ExperimentContext, cfg: Any, run_dir: Path, cat: str) -> dict[str, Any]:
     """Train both SDF fields of one category (resuming); their records."""
-    from pipspose.commands.train_inputs import build_pips_cache
+    from pipspose.runs.train_inputs import build_pips_cache
     from pipspose.training.data import load_training_set
     from pipspose.training.distributed import DistInfo
     from pipspose.training.sdf_stage import SdfStage, meshes_for
@@ -139,9 +139,9 @@ def reconstruct(
 def _recon_eval(ctx: ExperimentContext, data: Path, cat: str, folders: dict[str, Path],
                 diagonal: float, n_points: int) -> dict[str, Any]:  # fmt: skip
     """Chamfer (mm) of each strategy's reconstructions of the first test objects."""
-    from pipspose.commands.eval_run import synth_samples
     from pipspose.data.sdf import chamfer_distance, mesh_for_nocs_source, sample_surface
     from pipspose.errors import DegenerateInputError
+    from pipspose.runs.evaluate import synth_samples
     from pipspose.training.stages import load_field
 
     samples = [s for _, s in synth_samples(data, ["test_holdout_pose"], n_points)
@@ -216,8 +216,8 @@ def _plot_curves(
 
 def _sampler_reuse(ctx: ExperimentContext, seed: int) -> dict[str, float]:
     """AR of PIPS_INS and PIPS_CAT (module docstring, part b)."""
-    from pipspose.commands.train_cmd import run_training
     from pipspose.experiments.instance import default_objects, instance_dataset, score_run
+    from pipspose.runs.train import run_training
 
     data = instance_dataset(ctx, 0)
     objs = default_objects(ctx, data)
@@ -247,7 +247,7 @@ def _sampler_reuse(ctx: ExperimentContext, seed: int) -> dict[str, float]:
 
 def run(ctx: ExperimentContext) -> ExperimentResult:
     """``pipspose experiment crosstask``."""
-    from pipspose.commands.train_cmd import run_training
+    from pipspose.runs.train import run_training
 
     data = ensure_data(ctx)
     rec: dict[str, dict[str, list[float]]] = {s: {} for s in STRATEGIES}

@@ -30,7 +30,7 @@ from pipspose.training.stages import SAMPLER_FOLDERS
 #: Training code is not listed: a change there changes the checkpoints, hence their mtimes.
 ESTIMATION_SOURCES: tuple[str, ...] = (
     "analysis", "data", "evaluation", "geometry", "models", "nn", "pose", "render",
-    "utils", "commands/eval_run.py", "commands/eval_export.py",
+    "utils", "runs/evaluate.py", "runs/eval_export.py", "runs/eval_bounds.py",
 )  # fmt: skip
 
 

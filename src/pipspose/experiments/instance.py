@@ -169,9 +169,9 @@ def score_run(
 ) -> dict[str, Any]:
     """BOP19 scores (``BopScores.to_dict``) of the run's per-object students on the
     derived test split, with the estimation time per image."""
-    from pipspose.commands.eval_export import predict_bop
     from pipspose.evaluation.bop_ar import evaluate_bop19
     from pipspose.evaluation.bop_results import average_time_per_image, read_bop_results
+    from pipspose.runs.eval_export import predict_bop
 
     csv = run / "eval" / f"exp_instance_{student}.csv"
     args = argparse.Namespace(
@@ -222,10 +222,10 @@ def score_records(
 ) -> dict[str, Any]:
     """BOP19 scores of instance-level ``eval_run.ObjectResult`` records (the learned
     estimator's record format) on the derived test split, targets of ``objects`` only."""
-    from pipspose.commands.eval_export import bop_estimates
     from pipspose.data import bop_io
     from pipspose.evaluation.bop_ar import evaluate_bop19
     from pipspose.evaluation.bop_results import average_time_per_image
+    from pipspose.runs.eval_export import bop_estimates
 
     info = bop_io.read_models_info(bop_io.models_info_path(data, "models"))
     ests = bop_estimates(results, info)

@@ -143,8 +143,8 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
 
 def run_nocs_map(ctx: ExperimentContext) -> ExperimentResult:
     """``pipspose experiment nocs_map``."""
-    from pipspose.commands.eval_export import nocs_records
     from pipspose.evaluation.nocs_map import HEADLINE_KEYS, compute_nocs_map
+    from pipspose.runs.eval_export import nocs_records
 
     data = ensure_data(ctx, fmt="nocs")
     per_seed: dict[tuple[str, str], dict[str, list[float]]] = {}

@@ -70,14 +70,14 @@ def evaluate_perturbed(
     """Summary (``eval_run.summarize_results``) of the run's student with test-time
     perturbed PIPS points; cached in ``RUN/eval/exp_perturb_<noise>_<dropout>.json``
     under :func:`~pipspose.experiments.eval_cache.student_eval_key`."""
-    from pipspose.commands.eval_run import (
+    from pipspose.pose.estimator import PoseEstimator
+    from pipspose.runs.evaluate import (
         _default_splits,
         estimate_samples,
         find_categories,
         summarize_results,
         synth_samples,
     )
-    from pipspose.pose.estimator import PoseEstimator
 
     run, data = Path(run), Path(data)
     cats = find_categories(run, student)
@@ -104,8 +104,8 @@ def evaluate_perturbed(
 
 def _category_diagonal(run: Path) -> float:
     """Mean over the run's categories of the sampler's grid diagonal (metres)."""
-    from pipspose.commands.eval_run import find_categories
     from pipspose.pose.estimator import PoseEstimator
+    from pipspose.runs.run_folder import find_categories
 
     scales = [PoseEstimator.from_run(run, category=c).config.object_scale
               for c in find_categories(run)]  # fmt: skip

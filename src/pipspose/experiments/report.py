@@ -205,7 +205,7 @@ def write_tables(
 def _threads_line(ctx: ExperimentContext) -> list[str]:
     """The header line on the training calls' torch thread counts (none without runs):
     a run is bit-reproducible only with the same count."""
-    from pipspose.commands.train_summary import training_threads
+    from pipspose.runs.train_summary import training_threads
 
     if not ctx.runs:
         return []

@@ -13,6 +13,7 @@ import math
 import numpy as np
 import torch
 
+from pipspose.configs.groups import GROUP_ORDERS
 from pipspose.errors import InputError
 
 __all__ = [
@@ -29,7 +30,6 @@ __all__ = [
 ]
 
 #: Orders of the finite rotation groups offered by :func:`rotation_group`.
-GROUP_ORDERS = {"C1": 1, "T": 12, "O": 24, "I": 60}
 
 
 def _check_last(x: torch.Tensor, shape: tuple[int, ...], name: str) -> None:

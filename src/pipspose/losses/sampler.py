@@ -76,9 +76,6 @@ def straight_through_gate(
     return hard + soft - soft.detach(), soft
 
 
-GATE_RULES = ("expected", "threshold")
-
-
 def expected_size_gate(
     logits: torch.Tensor, candidates: torch.Tensor, noise_scale: float
 ) -> torch.Tensor:

@@ -224,7 +224,9 @@ class ImplicitField(nn.Module):
         self.propagation: nn.Module
         self.invariant: nn.Module
         if cfg.backbone == "vn":
-            self.encoder = VNEdgeEncoder(cfg.channels[:-1], cfg.channels[-1], cfg.neighbors)
+            self.encoder = VNEdgeEncoder(
+                cfg.channels[:-1], cfg.channels[-1], cfg.neighbors, cfg.global_context
+            )
             self.propagation = VNFeaturePropagation(
                 (cfg.channels[-1],), hidden, cfg.prop_neighbors, cfg.vn_batch_norm
             )

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from pipspose.configs.rgb_inputs import RGB_INPUTS, rgb_input_dim
 from pipspose.errors import InputError
 
 __all__ = [
@@ -33,23 +34,8 @@ __all__ = [
     "sample_colour_features",
 ]
 
-#: Values of ``RunConfig.rgb``: ``"none"`` (geometry only, every preset) or
-#: ``"colour"`` (each point's pixel colour fused into the field).
-RGB_INPUTS = ("none", "colour")
-
 #: How far (pixels) a point may lie outside the image before it is an error.
 OUTSIDE_TOLERANCE_PX = 1.0
-
-
-def rgb_input_dim(mode: str) -> int:
-    """Channels the field's ``rgb_feats`` have for an RGB input mode.
-
-    >>> rgb_input_dim("none"), rgb_input_dim("colour")
-    (0, 3)
-    """
-    if mode not in RGB_INPUTS:
-        raise InputError(f"rgb input must be one of {list(RGB_INPUTS)}, got {mode!r}")
-    return 0 if mode == "none" else 3
 
 
 def colour_features(colors: torch.Tensor | np.ndarray) -> torch.Tensor:

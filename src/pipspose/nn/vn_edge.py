@@ -104,16 +104,24 @@ class VNEdgeLevels(NamedTuple):
 
 class VNEdgeEncoder(nn.Module):
     """Edge convolutions on one static spatial kNN graph, their outputs concatenated and
-    mixed per point, and a mean-pooled global feature.
+    mixed per point, and a mean-pooled global feature; with ``global_context`` the
+    global feature is concatenated to every point's and mixed once more.
 
     Args:
         channels: output channels of each edge convolution (the first takes the
             centred point itself as its one input channel).
         out_channels: ``C_p`` of the mixed per-point (and global) feature.
         neighbors: ``K``.
+        global_context: add the global-concatenation layer.
     """
 
-    def __init__(self, channels: Sequence[int], out_channels: int, neighbors: int) -> None:
+    def __init__(
+        self,
+        channels: Sequence[int],
+        out_channels: int,
+        neighbors: int,
+        global_context: bool = False,
+    ) -> None:
         super().__init__()
         if not channels:
             raise InputError("VNEdgeEncoder needs at least one edge convolution")
@@ -122,6 +130,13 @@ class VNEdgeEncoder(nn.Module):
             [VNEdgeConv(a, b, cross=(i == 0)) for i, (a, b) in enumerate(zip(ins, channels))]
         )
         self.mix = VNLinearLeakyReLU(sum(channels), out_channels, batch_norm=False)
+        # [f_n, mean_m f_m] -> f_n: the DGCNN segmentation head's global concatenation,
+        # in vector neurons (a mean of equivariant vectors is equivariant)
+        self.context = (
+            VNLinearLeakyReLU(2 * out_channels, out_channels, batch_norm=False)
+            if global_context
+            else None
+        )
         self.k = neighbors
         self.out_channels = out_channels
 
@@ -140,4 +155,7 @@ class VNEdgeEncoder(nn.Module):
             f = conv(f, nbr, points if i == 0 else None)
             outs.append(f)
         pf = self.mix(torch.cat(outs, dim=1))
+        if self.context is not None:
+            g = pf.mean(-1, keepdim=True).expand_as(pf)
+            pf = self.context(torch.cat([pf, g], dim=1))
         return VNEdgeLevels(pf, pf.mean(-1))

@@ -174,7 +174,7 @@ class Prediction:
         frame at metric scale, origin at the box centre, unless ``model_centre_mm``
         (the box centre in the model's frame, ``min_xyz + size_xyz / 2`` of BOP's
         ``models_info.json``) maps it to a model's frame as
-        :func:`pipspose.commands.eval_export.bop_estimates` does.
+        :func:`pipspose.runs.eval_export.bop_estimates` does.
         """
         from pipspose.evaluation.bop_results import PoseEstimate
 

@@ -52,7 +52,7 @@ from pipspose.pose.queries import (
     select_queries,
 )
 from pipspose.pose.run_models import load_run_models, sampler_path
-from pipspose.pose.settings import read_settings
+from pipspose.pose.settings import PIPS_QUERIES, QUERY_CHOICES, read_settings
 from pipspose.pose.uncertainty import summarize_covariance
 from pipspose.utils.device import check_device
 
@@ -69,11 +69,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-#: Query modes that ask the PIPS sampler for points (the others need no sampler).
-PIPS_QUERIES = ("pips", "pips_c")
-#: Every value of :attr:`EstimatorConfig.queries`.
-QUERY_CHOICES = (*PIPS_QUERIES, "dense", "observed")
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,11 @@ from typing import Any
 
 from pipspose.errors import DataFormatError
 
+#: Query modes that ask the PIPS sampler for points (the others need no sampler).
+PIPS_QUERIES = ("pips", "pips_c")
+#: Every value of :attr:`pipspose.pose.estimator.EstimatorConfig.queries`.
+QUERY_CHOICES = (*PIPS_QUERIES, "dense", "observed")
+
 __all__ = ["SETTINGS_FILE", "TUNABLE", "read_settings", "write_settings"]
 
 SETTINGS_FILE = "estimator.json"

@@ -21,7 +21,6 @@ from typing import NamedTuple
 
 import numpy as np
 import torch
-from scipy.stats import chi2
 
 from pipspose.errors import InputError
 from pipspose.geometry.rotations import matrix_to_axis_angle
@@ -113,6 +112,8 @@ def coverage(d2: np.ndarray | torch.Tensor, scale: float = 1.0) -> Calibration:
     d2 = np.asarray(d2, dtype=np.float64) / scale
     if d2.ndim != 1 or d2.size == 0 or not np.isfinite(d2).all():
         raise InputError(f"d2 must be a non-empty 1-D array of finite values, got shape {d2.shape}")
+    from scipy.stats import chi2  # here: scipy.stats costs ~1 s of start-up
+
     q1 = chi2.ppf(NOMINAL["1sigma"], df=6)
     q2 = chi2.ppf(NOMINAL["2sigma"], df=6)
     return Calibration(
@@ -137,4 +138,6 @@ def fit_calibration(d2: np.ndarray | torch.Tensor) -> float:
     d2 = np.asarray(d2, dtype=np.float64)
     if d2.ndim != 1 or d2.size < 2 or not np.isfinite(d2).all():
         raise InputError(f"need >= 2 finite distances to calibrate, got shape {d2.shape}")
+    from scipy.stats import chi2
+
     return float(np.quantile(d2, NOMINAL["1sigma"]) / chi2.ppf(NOMINAL["1sigma"], df=6))

@@ -38,6 +38,7 @@ from typing import Any, NamedTuple
 import torch
 
 from pipspose.configs.field_presets import FieldConfig
+from pipspose.configs.run_presets import PIPS_STRATEGIES, STRATEGIES
 from pipspose.data.queries import (
     canonical_coordinates,
     dense_cube_queries,
@@ -70,8 +71,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-STRATEGIES = ("dense", "near_surface", "observed", "pips_c", "pips_s", "pips_s_no_c")
-PIPS_STRATEGIES = ("pips_c", "pips_s", "pips_s_no_c")
 #: The sampler folders of a category folder: the w/o-PIPS-C ablation has its own.
 SAMPLER_FOLDERS = ("sampler", "sampler_no_c")
 

@@ -25,7 +25,8 @@ from typing import Any, Protocol
 import torch
 from tqdm import tqdm
 
-from pipspose.errors import InputError, PipsposeError
+from pipspose.configs.trainer_config import TrainerConfig
+from pipspose.errors import PipsposeError
 from pipspose.training.checkpoint import (
     capture_rng_state,
     load_checkpoint,
@@ -45,69 +46,6 @@ log = logging.getLogger(__name__)
 
 class TrainingDivergedError(PipsposeError):
     """A loss became NaN or infinite; the last good checkpoint is kept."""
-
-
-@dataclass
-class TrainerConfig:
-    """Settings of the generic loop (stage-specific settings live in the stage)."""
-
-    max_steps: int = 100
-    """Number of optimiser steps."""
-    lr: float = 1e-3
-    """Adam learning rate (the paper uses 1e-3)."""
-    weight_decay: float = 0.0
-    """Adam weight decay."""
-    grad_clip: float | None = 10.0
-    """Clip the global gradient norm at this value (None: no clipping)."""
-    log_every: int = 10
-    """Log scalars every this many steps."""
-    ckpt_every: int = 50
-    """Write a checkpoint every this many steps (and always at the end)."""
-    seed: int = 0
-    """Seed of the model initialisation and of every batch."""
-    progress: bool = True
-    """Show a progress bar (rank 0 only)."""
-    tensorboard: bool = True
-    """Write TensorBoard event files beside the CSV log."""
-    lr_schedule: str = "constant"
-    """``"constant"`` or ``"cosine"`` (from ``lr`` down to ``min_lr_ratio * lr`` at
-    ``max_steps``). A pure function of the step, so a resumed run gets the same rates."""
-    warmup_steps: int = 0
-    """Linear learning-rate warm-up from ``lr / warmup_steps`` over the first steps."""
-    min_lr_ratio: float = 0.05
-    """Final learning rate of the cosine schedule, as a fraction of ``lr``."""
-    ckpt_every_s: float = 0.0
-    """Also write a checkpoint when this many seconds of wall clock passed since the
-    last one (0: by step count only), so an interrupt loses at most this much work."""
-    val_every: int = 0
-    """Run the stage's ``validate(model)`` (when it has one) every this many steps and
-    at the end, logging its values as ``val/<name>`` (0: never)."""
-
-    def __post_init__(self) -> None:
-        if self.lr_schedule not in ("constant", "cosine"):
-            raise InputError(
-                f"lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}"
-            )
-        if self.warmup_steps < 0 or self.ckpt_every_s < 0 or self.val_every < 0:
-            raise InputError("warmup_steps, ckpt_every_s and val_every must be >= 0")
-
-    def lr_at(self, step: int) -> float:
-        """The learning rate of optimiser step ``step`` (0-based).
-
-        >>> cfg = TrainerConfig(max_steps=100, lr=1.0, lr_schedule="cosine", warmup_steps=10)
-        >>> cfg.lr_at(0), round(cfg.lr_at(10), 3), round(cfg.lr_at(99), 3)
-        (0.1, 1.0, 0.05)
-        """
-        scale = 1.0
-        if self.warmup_steps > 0 and step < self.warmup_steps:
-            scale = (step + 1) / self.warmup_steps
-        elif self.lr_schedule == "cosine":
-            span = max(self.max_steps - 1 - self.warmup_steps, 1)
-            frac = min(max(step - self.warmup_steps, 0) / span, 1.0)
-            scale = self.min_lr_ratio + (1 - self.min_lr_ratio) * 0.5 * (
-                1 + math.cos(math.pi * frac)
-            )
-        return self.lr * scale
 
 
 class Stage(Protocol):

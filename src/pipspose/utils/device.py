@@ -9,10 +9,12 @@ front; :func:`device_arg` is the same check as an ``argparse`` ``type``.
 from __future__ import annotations
 
 import argparse
-
-import torch
+from typing import TYPE_CHECKING
 
 from pipspose.errors import InputError
+
+if TYPE_CHECKING:
+    import torch
 
 __all__ = ["check_device", "device_arg"]
 
@@ -32,6 +34,8 @@ def check_device(name: str | torch.device, what: str = "device") -> torch.device
     >>> check_device("cpu")
     device(type='cpu')
     """
+    import torch  # here, not at module level: the CLI parsers import this module
+
     if isinstance(name, torch.device):
         dev = name
     else:
@@ -57,7 +61,10 @@ def check_device(name: str | torch.device, what: str = "device") -> torch.device
 
 def device_arg(value: str) -> str:
     """``argparse`` ``type`` for ``--device``: the value itself when
-    :func:`check_device` accepts it, else an ``ArgumentTypeError`` with its reason."""
+    :func:`check_device` accepts it, else an ``ArgumentTypeError`` with its reason
+    (``"cpu"`` is accepted without importing torch, so ``--help`` stays fast)."""
+    if value == "cpu":
+        return value
     try:
         check_device(value, "device")
     except InputError as err:

@@ -147,8 +147,8 @@ def scene_of(
 
 
 def _estimators(run: Path, device: str, student: str, notes: list[str]) -> dict[str, Any]:
-    from pipspose.commands.eval_run import find_categories
     from pipspose.pose.estimator import PoseEstimator
+    from pipspose.runs.run_folder import find_categories
 
     try:
         cats = find_categories(run, student)
@@ -190,10 +190,10 @@ def build_gallery(
     Returns:
         :class:`GalleryResult`; every problem is a note, nothing raises.
     """
-    from pipspose.commands.eval_run import TEST_SPLITS
     from pipspose.data.nocs import item_generator, sample_from_nocs_frame
     from pipspose.evaluation.pose_errors import rotation_errors_deg, translation_errors_cm
     from pipspose.geometry.symmetry import CLASS_NAMES
+    from pipspose.runs.evaluate import TEST_SPLITS
 
     res = GalleryResult()
     ests = _estimators(run, device, student, res.notes)

@@ -188,9 +188,13 @@ def _section_run(page: _Page, run: Path, cfg: dict[str, Any]) -> None:
     if not path.is_file():
         page.add(_note(f"{path} not found: no training record"))
         return
+    from pipspose.runs.train_summary import stage_totals
+
     try:
         runs = _read_json(path)
-        rows = [r for entry in runs for r in entry.get("rows", [])]
+        if not isinstance(runs, list):
+            raise TypeError("not a JSON list")
+        rows = stage_totals(runs)
     except (DataFormatError, AttributeError, TypeError) as err:
         page.add(_note(f"{path}: unreadable training record ({err})"))
         return
@@ -199,14 +203,19 @@ def _section_run(page: _Page, run: Path, cfg: dict[str, Any]) -> None:
         last = r.get("last_losses") or {}
         table.append(
             [
-                html.escape(str(r.get("category"))),
-                html.escape(str(r.get("stage"))),
-                _fmt(r.get("steps")),
-                _fmt(r.get("wall_s")),
+                html.escape(r["category"]),
+                html.escape(r["stage"]),
+                _fmt(r.get("steps")) + (" (interrupted)" if r.get("interrupted") else ""),
+                _fmt(r["wall_s"]),
+                _fmt(r["calls"]),
                 _fmt(last.get("loss")),
             ]
         )
-    page.add(_table(["category", "stage", "steps", "wall (s)", "last loss"], table))
+    page.add(
+        "<p>Wall time summed over every <code>pipspose train</code> call that worked on "
+        "the stage (an interrupted and resumed stage counts both parts).</p>"
+    )
+    page.add(_table(["category", "stage", "steps", "wall (s)", "calls", "last loss"], table))
 
 
 def _section_curves(page: _Page, run: Path) -> None:

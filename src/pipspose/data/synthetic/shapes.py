@@ -28,6 +28,7 @@ import torch
 import trimesh
 from scipy.spatial import cKDTree
 
+from pipspose.configs.synth_presets import SYNTH_CATEGORIES
 from pipspose.errors import InputError
 
 PART_BODY = 0
@@ -376,7 +377,7 @@ MAKERS: dict[str, Callable[[dict[str, float]], trimesh.Trimesh]] = {
     "sofa": make_sofa,
     "airplane": make_airplane,
 }
-CATEGORIES = tuple(MAKERS)
+CATEGORIES = SYNTH_CATEGORIES  # named once, in configs (tests check MAKERS matches)
 #: Class id of every category: the NOCS ids 1-6, then 7-9 for the ShapeNet-C extras.
 CLASS_IDS = {name: i + 1 for i, name in enumerate(CATEGORIES)}
 #: ShapeNetCore synset of every category (used in CAMERA-style meta lines).

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import torch
 
-from pipspose.commands.train_summary import training_env, training_threads
 from pipspose.experiments.common import ExperimentContext, write_tables
+from pipspose.runs.train_summary import training_env, training_threads
 
 
 def _summary(run: Path, entries: list[dict]) -> Path:

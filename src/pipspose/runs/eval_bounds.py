@@ -41,9 +41,9 @@ from pipspose.evaluation.pose_errors import rotation_errors_deg, translation_err
 from pipspose.evaluation.summary import summarize_errors
 
 if TYPE_CHECKING:
-    from pipspose.commands.eval_run import ObjectResult
     from pipspose.data.types import Sample
     from pipspose.pose.estimator import PoseEstimate, PoseEstimator
+    from pipspose.runs.evaluate import ObjectResult
 
 __all__ = ["ObjectBounds", "add_bounds", "batch_bounds", "bound_rows", "summary_lines"]
 

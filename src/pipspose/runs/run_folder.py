@@ -10,7 +10,7 @@ from pathlib import Path
 from pipspose.configs.run_presets import LEGACY_DEFAULTS, RunConfig
 from pipspose.errors import DataFormatError
 
-__all__ = ["LOOSE_KEYS", "check_run_config"]
+__all__ = ["LOOSE_KEYS", "check_run_config", "find_categories"]
 
 #: RunConfig fields that may change between calls on one run folder: the trainer
 #: settings (steps, logging; checked per stage by the trainer), the student's switches
@@ -66,3 +66,17 @@ def check_run_config(out: Path, cfg: RunConfig) -> None:
             f"{shown}); use a new --out folder, or rerun with the settings it was made with "
             f"(--preset {old.get('preset')})",
         )
+
+
+def find_categories(run: Path, student: str = "student") -> list[str]:
+    """Category folders of a run that hold a trained ``student`` field, sorted."""
+    if not run.is_dir():
+        raise DataFormatError(run, "run folder not found (make it with `pipspose train all`)")
+    cats = sorted(p.parent.parent.name for p in run.glob(f"*/{student}/checkpoint.pt"))
+    if not cats:
+        raise DataFormatError(
+            run,
+            f"no trained category (RUN/<category>/{student}/checkpoint.pt); run `pipspose "
+            "train` (baselines: `pipspose train student --strategy ...`)",
+        )
+    return cats

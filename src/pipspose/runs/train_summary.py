@@ -18,7 +18,7 @@ import torch
 
 from pipspose.utils.atomic import atomic_write_json, file_lock
 
-__all__ = ["append_summary", "training_env", "training_threads"]
+__all__ = ["append_summary", "stage_totals", "training_env", "training_threads"]
 
 log = logging.getLogger(__name__)
 
@@ -106,3 +106,40 @@ def training_threads(run_dirs: Iterable[Path]) -> tuple[list[int], int]:
             else:
                 unrecorded += 1
     return sorted(threads), unrecorded
+
+
+def stage_totals(entries: list[Any]) -> list[dict[str, Any]]:
+    """One row per ``(category, stage)`` over every call of a run folder, so that a run
+    that was interrupted and resumed reports the whole of its work: ``wall_s`` summed
+    over the calls that trained the stage (interrupted ones included, skipped ones add
+    nothing), ``calls`` how many did, ``steps`` and ``last_losses`` from the latest row,
+    ``interrupted`` whether the latest row was an interrupt. First-seen order.
+
+    >>> rows = [{"rows": [{"category": "mug", "stage": "teacher", "steps": 89,
+    ...                    "wall_s": 30.0, "interrupted": True}]},
+    ...         {"rows": [{"category": "mug", "stage": "teacher", "steps": 200,
+    ...                    "wall_s": 40.0, "last_losses": {"loss": -1.0}}]}]
+    >>> t = stage_totals(rows)[0]
+    >>> t["wall_s"], t["calls"], t["steps"], t["interrupted"]
+    (70.0, 2, 200, False)
+    """
+    out: dict[tuple[str, str], dict[str, Any]] = {}
+    for entry in entries:
+        rows = entry.get("rows", []) if isinstance(entry, dict) else []
+        for r in rows:
+            if not isinstance(r, dict):
+                continue
+            key = (str(r.get("category")), str(r.get("stage")))
+            tot = out.setdefault(
+                key,
+                {"category": key[0], "stage": key[1], "wall_s": 0.0, "calls": 0, "steps": None},
+            )
+            if not r.get("skipped"):
+                tot["wall_s"] += float(r.get("wall_s") or 0.0)
+                tot["calls"] += 1
+            if r.get("steps") is not None:
+                tot["steps"] = r["steps"]
+            if r.get("last_losses"):
+                tot["last_losses"] = r["last_losses"]
+            tot["interrupted"] = bool(r.get("interrupted"))
+    return list(out.values())

@@ -1,4 +1,4 @@
-"""The bound rows of ``pipspose eval synth`` (:mod:`pipspose.commands.eval_bounds`) on
+"""The bound rows of ``pipspose eval synth`` (:mod:`pipspose.runs.eval_bounds`) on
 the mini synthetic dataset: the oracle fits ground truth at the estimator's own points
 through the estimator's own fit and reads ~0; the centroid row is the centroid's
 translation error, recomputed here; ``coord_rms`` of a field that returns ground truth
@@ -18,12 +18,12 @@ from torch import nn
 
 import pipspose.pose.estimator as estimator_mod
 from pipspose.cli import main
-from pipspose.commands import eval_run
-from pipspose.commands.eval_run import TEST_SPLITS, estimate_samples, synth_samples
 from pipspose.data.types import Sample
 from pipspose.evaluation.bounds import COORD_SYM_STEPS
 from pipspose.evaluation.pose_errors import rotation_errors_deg, translation_errors_cm
 from pipspose.pose.estimator import EstimatorConfig, PoseEstimator
+from pipspose.runs import evaluate as eval_run
+from pipspose.runs.evaluate import TEST_SPLITS, estimate_samples, synth_samples
 from tests.commands.mini_run import N_POINTS, make_mini_data, make_random_run
 from tests.pose.fakes import GridSampler
 

@@ -1,7 +1,7 @@
 """The ``--run``/``--data`` forms of ``pipspose eval nocs`` and ``eval bop``: a trained
 run's estimates written in the published result formats (the NOCS per-image results
 JSON, the BOP19 CSV), which the metric code of :mod:`pipspose.evaluation` then scores.
-The estimation itself is :func:`pipspose.commands.eval_run.estimate_samples`.
+The estimation itself is :func:`pipspose.runs.evaluate.estimate_samples`.
 """
 
 from __future__ import annotations
@@ -14,7 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from pipspose.commands.eval_run import (
+from pipspose.errors import DataFormatError, InputError
+from pipspose.pose.estimator import PoseEstimator
+from pipspose.pretrained import default_field
+from pipspose.runs.evaluate import (
     ObjectResult,
     _default_splits,
     estimate_samples,
@@ -23,9 +26,6 @@ from pipspose.commands.eval_run import (
     load_estimators,
     synth_samples,
 )
-from pipspose.errors import DataFormatError, InputError
-from pipspose.pose.estimator import PoseEstimator
-from pipspose.pretrained import default_field
 
 __all__ = ["bop_estimates", "nocs_records", "predict_bop", "predict_nocs"]
 

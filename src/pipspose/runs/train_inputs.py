@@ -19,7 +19,7 @@ from pipspose.errors import DataFormatError
 from pipspose.training.data import TrainingSet, load_training_set
 from pipspose.training.stages import PipsQueryCache
 
-log = logging.getLogger("pipspose.commands.train_cmd")  # the messages users know
+log = logging.getLogger("pipspose.runs.train")  # the messages users know
 
 __all__ = ["build_pips_cache", "data_test_splits", "scaled_field", "validation_sets"]
 

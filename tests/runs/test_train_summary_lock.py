@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from pipspose.commands.train_summary import append_summary
+from pipspose.runs.train_summary import append_summary
 from pipspose.utils.atomic import file_lock
 
 pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="flock is POSIX")
