@@ -15,8 +15,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pipspose.commands.eval_run import evaluate_synth
 from pipspose.pose.settings import write_settings
+from pipspose.runs.evaluate import evaluate_synth
 
 CANDIDATES = (("observed", 0.05), ("observed", 0.1), ("observed", 0.2), ("dense", 0.1))
 

@@ -24,11 +24,11 @@ from typing import Any
 import torch
 
 import pipspose.training.stages as stages
-from pipspose.commands.eval_run import evaluate_synth
-from pipspose.commands.train_cmd import run_training
 from pipspose.configs.run_presets import RUN_PRESETS, run_preset
 from pipspose.losses.uncertainty import anisotropic_kl_loss
 from pipspose.models.heads import covariance_factors
+from pipspose.runs.evaluate import evaluate_synth
+from pipspose.runs.train import run_training
 
 KEYS = ("rot_err_median_deg", "rot_err_mean_deg", "trans_err_median_cm", "acc_5deg5cm",
         "acc_10deg10cm")  # fmt: skip
