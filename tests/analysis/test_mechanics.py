@@ -13,10 +13,7 @@ import torch
 from pipspose.analysis.mechanics import (
     MechanicsConfig,
     format_mechanics,
-    random_subset_masks,
     run_mechanics,
-    selection_records,
-    subset_stability,
     summarize_records,
 )
 from pipspose.cli import main
@@ -25,6 +22,7 @@ from pipspose.models.sampler import load_sampler
 from pipspose.runs.train import run_training
 from pipspose.training.data import load_training_set
 from pipspose.training.pseudo_gt import load_pseudo_gt
+from pipspose.training.selection import random_subset_masks, selection_records, subset_stability
 from tests.training.conftest import make_mini_dataset, small_run_config
 
 SPLIT = "test_holdout_pose"

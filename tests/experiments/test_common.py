@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from pipspose.errors import InputError
-from pipspose.experiments import common
+from pipspose.experiments import common, frame_counts
 from pipspose.experiments.common import (
     ExperimentContext,
     PaperTable,
@@ -160,13 +160,13 @@ def test_test_frames_grow_the_data_and_key_the_eval_cache(
                                instances=1, test_instances=1, chamfer_points=100)  # fmt: skip
     monkeypatch.setitem(presets.PRESETS, "tiny", mini)
     data = common.ensure_data(_ctx(tmp_path))
-    assert common._test_frames_of(data) == mini.test_frames()
-    assert common._grown_test_frames(data) is None  # the preset's own test set: old key
+    assert frame_counts.split_frames(data) == mini.test_frames()
+    assert frame_counts.grown_split_frames(data) is None  # the preset's own test set: old key
     train = {p: p.read_bytes() for p in (data / "CAMERA" / "train").rglob("*") if p.is_file()}
     grown = dataclasses.replace(_ctx(tmp_path), test_frames=3)
     assert common.ensure_data(grown) == data
     want = {s: 3 for s in mini.test_frames()}
-    assert common._test_frames_of(data) == common._grown_test_frames(data) == want
+    assert frame_counts.split_frames(data) == frame_counts.grown_split_frames(data) == want
     assert train and all(p.read_bytes() == b for p, b in train.items())  # train unchanged
     assert len(list((data / "CAMERA" / "test_noise").rglob("*_depth.png"))) == 3
     with pytest.raises(InputError, match="holds 3 frames in each test split.*--test-frames"):

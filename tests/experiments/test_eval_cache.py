@@ -75,7 +75,7 @@ def test_key_names_checkpoints_samplers_calibration_growth_and_code(
     (run / "laptop" / "student" / CALIBRATION_FILE).write_text("{}")
     k2 = student_eval_key(run, data, "student", cats, splits=None, overrides={})
     assert k2["calibration_mtimes"][1] is None and isinstance(k2["calibration_mtimes"][0], int)
-    monkeypatch.setattr(common, "_grown_test_frames", lambda d: {"test_noise": 60})
+    monkeypatch.setattr(eval_cache, "grown_split_frames", lambda d: {"test_noise": 60})
     assert student_eval_key(run, data, "student", cats)["test_frames"] == {"test_noise": 60}
     monkeypatch.setattr(eval_cache, "code_fingerprint", lambda: "other")
     assert student_eval_key(run, data, "student", cats)["code"] == "other"

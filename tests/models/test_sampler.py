@@ -13,12 +13,12 @@ from pipspose.models.sampler import (
     SamplerConfig,
     SamplerOutput,
     grid_for_points,
-    load_sampler,
     sampler_preset,
     select_points,
     softmax_pool,
 )
 from pipspose.training.checkpoint import save_checkpoint
+from pipspose.training.sampler_stage import load_sampler
 
 B, N = 2, 160
 

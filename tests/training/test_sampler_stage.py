@@ -12,10 +12,15 @@ from pipspose.configs import field_preset
 from pipspose.errors import InputError
 from pipspose.geometry.rotations import random_rotations
 from pipspose.models.heads import FieldOutput
-from pipspose.models.sampler import SamplerOutput, load_sampler, sampler_preset
+from pipspose.models.sampler import SamplerOutput, sampler_preset
 from pipspose.training.data import TrainingSet
 from pipspose.training.pseudo_gt import PseudoGT, compute_pseudo_gt
-from pipspose.training.sampler_stage import SamplerStage, evaluate_selection, pips_losses
+from pipspose.training.sampler_stage import (
+    SamplerStage,
+    evaluate_selection,
+    load_sampler,
+    pips_losses,
+)
 from pipspose.training.trainer import TrainerConfig, train
 
 

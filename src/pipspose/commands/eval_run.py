@@ -10,7 +10,7 @@ import json
 import logging
 from pathlib import Path
 
-from pipspose.data.splits import TEST_SPLITS
+from pipspose.configs.synth_presets import TEST_SPLITS
 from pipspose.pose.settings import QUERY_CHOICES
 from pipspose.pretrained import default_field, run_arg
 from pipspose.utils.device import device_arg

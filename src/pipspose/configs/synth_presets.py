@@ -6,10 +6,21 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from pipspose.data.splits import TEST_SPLITS
 from pipspose.errors import InputError
 
-__all__ = ["FORMATS", "POOL_OF", "PRESETS", "SPLITS", "SYNTH_CATEGORIES", "SynthPreset"]
+__all__ = [
+    "FORMATS",
+    "POOL_OF",
+    "PRESETS",
+    "SPLITS",
+    "SYNTH_CATEGORIES",
+    "TEST_SPLITS",
+    "SynthPreset",
+]
+
+#: The test splits of the synthetic benchmark (ShapeNet-C's four challenging subsets,
+#: :mod:`pipspose.data.synthetic.scenes`), named once.
+TEST_SPLITS = ("test_holdout_pose", "test_novel_shape", "test_occlusion", "test_noise")
 
 #: The procedural categories, in class-id order (the NOCS six, then the ShapeNet-C
 #: extras); :data:`pipspose.data.synthetic.shapes.MAKERS` builds one mesh of each.

@@ -25,18 +25,19 @@ import logging
 import os
 import re
 import shutil
-import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from pipspose.configs.field_presets import FieldConfig
-from pipspose.configs.run_presets import RUN_PRESETS, RunConfig, run_preset
+from pipspose.configs.run_presets import RunConfig, run_preset
 from pipspose.errors import DataFormatError, InputError
+from pipspose.experiments.context import SYNTH_PRESET, ExperimentContext
 from pipspose.experiments.eval_cache import cached_summary, student_eval_key
+from pipspose.experiments.frame_counts import split_frames
 from pipspose.experiments.report import (
     ExperimentResult,
     PaperTable,
@@ -50,7 +51,6 @@ from pipspose.experiments.report import (
 )
 from pipspose.models.sampler import SamplerConfig
 from pipspose.utils.atomic import atomic_write_json
-from pipspose.utils.device import check_device
 
 __all__ = [
     "SYNTH_PRESET",
@@ -80,12 +80,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: Synthetic data preset of each run preset (tiny data for the tiny runs, the full
-#: ShapeNet-C-style benchmark otherwise).
-SYNTH_PRESET = {
-    "tiny": "tiny", "small": "tiny", "cpu": "cpu", "medium": "default", "paper": "default"
-}  # fmt: skip
-
 #: RunConfig keys that only pick the student stage folder (``student_stage_name``), so
 #: variants differing only in these share the seed's base run folder.
 _STUDENT_SWITCHES = ("student_strategy", "student_uncertainty", "student_backbone", "student")
@@ -96,48 +90,6 @@ _TEACHER_KEYS = (
 )  # fmt: skip
 #: Further keys the pseudo ground truth and the sampler depend on.
 _SAMPLER_KEYS = ("sampler", "sampler_train", "sampler_batch", "sampler_warmup")
-
-
-@dataclass
-class ExperimentContext:
-    """Where and how an experiment runs (one per ``pipspose experiment`` call)."""
-
-    name: str
-    preset: str
-    seeds: list[int]
-    out_dir: Path
-    work_dir: Path
-    device: str = "cpu"
-    max_steps: int | None = None
-    categories: tuple[str, ...] | None = None
-    """Categories to train; None: the run preset's."""
-    progress: bool = False
-    command: str = ""
-    """The exact command line, written into the report."""
-    skip: tuple[str, ...] = ()
-    """Row labels to leave out (``--skip``; only experiments that list their rows)."""
-    test_frames: int | None = None
-    """Frames in every test split instead of the data preset's (``--test-frames``)."""
-    started: float = field(default_factory=time.perf_counter)
-    runs: set[Path] = field(default_factory=set, compare=False)
-    """Run folders :func:`train_variant` trained or reused for this page (their training
-    thread counts go into the page header)."""
-
-    def __post_init__(self) -> None:
-        if self.preset not in RUN_PRESETS:
-            raise InputError(f"preset must be one of {sorted(RUN_PRESETS)}, got {self.preset!r}")
-        if not self.seeds or any(isinstance(s, bool) or not isinstance(s, int) for s in self.seeds):
-            raise InputError(f"seeds must be a non-empty list of ints, got {self.seeds!r}")
-        if self.test_frames is not None:  # the data preset's own check, before any training
-            from pipspose.data.synthetic.presets import PRESETS
-
-            PRESETS[SYNTH_PRESET[self.preset]].with_test_frames(self.test_frames)
-        check_device(self.device)  # before any data is rendered
-        self.out_dir, self.work_dir = Path(self.out_dir), Path(self.work_dir)
-
-    def wall_s(self) -> float:
-        """Seconds since the context was made."""
-        return time.perf_counter() - self.started
 
 
 def skip_rows(
@@ -174,41 +126,13 @@ def ensure_data(ctx: ExperimentContext, fmt: str = "nocs", seed: int = 0) -> Pat
     info = out / "synth_info.json"
     # Generate when missing, or when the folder's test splits are not the ones asked
     # (generate_dataset grows them in place, or refuses to shrink them with the reason).
-    if not info.is_file() or _test_frames_of(out) != preset.test_frames():
+    if not info.is_file() or split_frames(out) != preset.test_frames():
         # Rendering is per-frame parallel and the bytes do not depend on the worker count.
         workers = max(1, min(8, os.cpu_count() or 1))
         generate_dataset(
             out, preset, fmt=fmt, seed=seed, workers=workers, progress=ctx.progress,
         )  # fmt: skip
     return out
-
-
-def _test_frames_and_preset(data: Path) -> tuple[dict[str, int], str] | None:
-    """``({test split: frames}, preset name)`` of a generated folder's
-    ``synth_info.json``; None when it has none (or an unreadable one)."""
-    try:
-        info = json.loads((Path(data) / "synth_info.json").read_text())
-        frames = {s: int(n) for s, n in info["splits"].items() if s != "train"}
-        return frames, str(info["preset"]["name"])
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
-        return None
-
-
-def _test_frames_of(data: Path) -> dict[str, int] | None:
-    """``{test split: frames}`` of a generated folder (None: not generated)."""
-    got = _test_frames_and_preset(data)
-    return None if got is None else got[0]
-
-
-def _grown_test_frames(data: Path) -> dict[str, int] | None:
-    """The test frame counts of ``data`` when they differ from its preset's (a folder
-    grown by ``--test-frames``), else None."""
-    from pipspose.data.synthetic.presets import PRESETS
-
-    got = _test_frames_and_preset(data)
-    if got is None or got[1] not in PRESETS or got[0] == PRESETS[got[1]].test_frames():
-        return None
-    return got[0]
 
 
 def _apply_overrides(cfg: RunConfig, overrides: dict[str, Any]) -> RunConfig:

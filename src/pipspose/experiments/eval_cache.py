@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import pipspose
+from pipspose.experiments.frame_counts import grown_split_frames
 from pipspose.pose.calibration import CALIBRATION_FILE
 from pipspose.training.stages import SAMPLER_FOLDERS
 
@@ -31,6 +32,7 @@ from pipspose.training.stages import SAMPLER_FOLDERS
 ESTIMATION_SOURCES: tuple[str, ...] = (
     "analysis", "data", "evaluation", "geometry", "models", "nn", "pose", "render",
     "utils", "runs/evaluate.py", "runs/eval_export.py", "runs/eval_bounds.py",
+    "runs/object_result.py",
 )  # fmt: skip
 
 
@@ -55,7 +57,6 @@ def student_eval_key(
     """The cache key of evaluating the student ``student`` of ``run`` (its
     ``categories``) on ``data`` with ``settings`` (JSON-able values, e.g.
     ``splits=[...]``, ``overrides={...}``, ``noise_cm=0.5``)."""
-    from pipspose.experiments.common import _grown_test_frames
 
     run, data = Path(run), Path(data)
     key: dict[str, Any] = {"data": str(data.resolve())}
@@ -68,7 +69,7 @@ def student_eval_key(
     cal = [run / c / student / CALIBRATION_FILE for c in categories]
     if any(p.is_file() for p in cal):
         key["calibration_mtimes"] = [p.stat().st_mtime_ns if p.is_file() else None for p in cal]
-    grown = _grown_test_frames(data)
+    grown = grown_split_frames(data)
     if grown is not None:  # a test set grown by --test-frames (its folder path is unchanged)
         key["test_frames"] = grown
     key["code"] = code_fingerprint()

@@ -21,7 +21,7 @@ import numpy as np
 from pipspose.utils.atomic import atomic_write_bytes, atomic_write_text
 
 if TYPE_CHECKING:
-    from pipspose.experiments.common import ExperimentContext
+    from pipspose.experiments.context import ExperimentContext
 
 __all__ = [
     "ONE_SEED_AHEAD",

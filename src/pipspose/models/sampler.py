@@ -22,7 +22,6 @@ object's diagonal in metres is its scale ``s``). :func:`grid_for_points` builds 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import NamedTuple
 
 import torch
@@ -34,7 +33,7 @@ from pipspose.configs.sampler_presets import (
     SamplerConfig,
     sampler_preset,
 )
-from pipspose.errors import DataFormatError, DegenerateInputError, InputError
+from pipspose.errors import DegenerateInputError, InputError
 from pipspose.losses.sampler import expected_size_gate, straight_through_gate
 from pipspose.models.voxel import UNet3D, point_to_voxel, scatter_to_grid, voxel_centres
 from pipspose.nn.gcn3d import GCN3DEncoder
@@ -47,7 +46,6 @@ __all__ = [
     "SamplerOutput",
     "Selection",
     "grid_for_points",
-    "load_sampler",
     "sampler_preset",
     "select_points",
     "softmax_pool",
@@ -334,30 +332,3 @@ def select_points(output: SamplerOutput, min_points: int = 3) -> list[Selection]
             top = margin.topk(min(min_points, margin.shape[0])).indices
             out.append(Selection(p_c, p_s, c[top], "top_c"))
     return out
-
-
-def load_sampler(ckpt_path: str | Path, map_location: str | torch.device = "cpu") -> PipsNet:
-    """Rebuild a trained :class:`PipsNet` from a sampler-stage checkpoint (its config
-    holds the :class:`SamplerConfig`), in eval mode.
-
-    Raises :class:`DataFormatError` naming the file when it is missing, corrupt, or not
-    a sampler checkpoint.
-    """
-    from pipspose.training.checkpoint import load_checkpoint
-
-    ck = load_checkpoint(ckpt_path, map_location=map_location)
-    stage = ck.config.get("stage", {}) if isinstance(ck.config, dict) else {}
-    if not isinstance(stage, dict) or "sampler" not in stage:
-        raise DataFormatError(
-            ckpt_path,
-            f"not a sampler checkpoint (config.stage has keys {sorted(stage) if isinstance(stage, dict) else stage!r}); "
-            "it is written by `pipspose train sampler`",
-        )
-    net = PipsNet(SamplerConfig.from_dict(stage["sampler"]))
-    try:
-        net.load_state_dict(ck.model)
-    except RuntimeError as err:
-        raise DataFormatError(
-            ckpt_path, f"weights do not fit the recorded SamplerConfig: {str(err)[:200]}"
-        ) from None
-    return net.eval()

@@ -18,7 +18,7 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import torch
@@ -28,12 +28,32 @@ from pipspose.pose.inputs import Frame, InputLimits, check_valid_points, load_fr
 
 if TYPE_CHECKING:
     from pipspose.evaluation.bop_results import PoseEstimate as BopEstimate
-    from pipspose.pose.estimator import PoseEstimator
 
-__all__ = ["Prediction", "predict_frame", "run_min_points"]
+__all__ = ["FrameEstimator", "Prediction", "predict_frame", "run_min_points"]
 
 #: Version of the JSON record written by :meth:`Prediction.to_dict`.
 SCHEMA = "pipspose.prediction/1"
+
+
+class FrameEstimator(Protocol):
+    """What :func:`predict_frame` needs of an estimator: its networks and
+    ``estimate_rgbd`` (:class:`pipspose.pose.estimator.PoseEstimator` is one; this module
+    does not import it, which calls this one from ``PoseEstimator.predict``)."""
+
+    field: Any
+    sampler: Any
+
+    def estimate_rgbd(
+        self,
+        rgb: Any,
+        depth_m: Any,
+        mask: Any,
+        K: Any,
+        generator: torch.Generator | None = ...,
+        rgb_features: Any = ...,
+    ) -> Any:
+        """One object's pose estimate from an RGB-D frame (``B = 1``)."""
+        ...
 
 
 @dataclass
@@ -185,7 +205,7 @@ class Prediction:
         return PoseEstimate(int(scene_id), int(im_id), int(obj_id), self.score, self.R, t_mm, total)
 
 
-def run_min_points(estimator: PoseEstimator) -> int:
+def run_min_points(estimator: FrameEstimator) -> int:
     """Fewest distinct observed points the estimator's networks need (their
     ``cfg.min_points()``, 3 for duck-typed networks without one)."""
     need = 3
@@ -201,7 +221,7 @@ def _np(x: torch.Tensor) -> np.ndarray:
 
 
 def predict_frame(
-    estimator: PoseEstimator,
+    estimator: FrameEstimator,
     rgb: str | Path | np.ndarray | None,
     depth: str | Path | np.ndarray,
     mask: str | Path | np.ndarray,

@@ -42,8 +42,8 @@ def load_run_models(
         DataFormatError: the field's checkpoint is missing (naming the command that makes
             it), or a checkpoint is corrupt or of the wrong kind.
     """
-    from pipspose.models.sampler import load_sampler
     from pipspose.training.checkpoint import load_checkpoint
+    from pipspose.training.sampler_stage import load_sampler
     from pipspose.training.stages import load_field
 
     folder = Path(folder)

@@ -43,7 +43,7 @@ from pipspose.evaluation.summary import summarize_errors
 if TYPE_CHECKING:
     from pipspose.data.types import Sample
     from pipspose.pose.estimator import PoseEstimate, PoseEstimator
-    from pipspose.runs.evaluate import ObjectResult
+    from pipspose.runs.object_result import ObjectResult
 
 __all__ = ["ObjectBounds", "add_bounds", "batch_bounds", "bound_rows", "summary_lines"]
 

@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import logging
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +34,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from pipspose.data.splits import TEST_SPLITS
+from pipspose.configs.synth_presets import TEST_SPLITS
 from pipspose.data.types import Sample
 from pipspose.errors import DataFormatError, DegenerateInputError, InputError
 from pipspose.evaluation.pose_errors import rotation_errors_deg, translation_errors_cm
@@ -45,6 +44,7 @@ from pipspose.pose.estimator import PoseEstimator
 from pipspose.pose.uncertainty import coverage, mahalanobis_sq, pose_error_vector
 from pipspose.pretrained import default_field, resolve_run
 from pipspose.runs.eval_bounds import add_bounds, batch_bounds
+from pipspose.runs.object_result import ObjectResult
 from pipspose.runs.run_folder import find_categories
 
 __all__ = [
@@ -58,44 +58,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class ObjectResult:
-    """One estimated test object (numpy, float64)."""
-
-    sample: Sample
-    split: str
-    M_pred: np.ndarray
-    """``(4, 4)`` ``[s R | t]``."""
-    extents: np.ndarray
-    """``(3,)`` canonical box extents."""
-    cov6: np.ndarray
-    """``(6, 6)`` pose covariance (identity on failure)."""
-    num_pips_c: int
-    num_pips_s: int
-    query_source: str
-    score: float
-    """Inlier fraction of the fit, the NOCS/BOP confidence."""
-    times: tuple[float, float, float]
-    """Seconds per object: sampler, field, fit (batch time / batch size)."""
-    failed: str | None = None
-    """The error message when the estimate failed (null pose)."""
-    num_queries: int = 0
-    """Points given to the fit (``P_S``, or the baseline's queries)."""
-    M_oracle: np.ndarray | None = None
-    """``(4, 4)`` the oracle row's pose (:mod:`pipspose.runs.eval_bounds`), or
-    ``None`` when the bounds were not computed."""
-    oracle_failed: str | None = None
-    coord_rms: float | None = None
-    """Symmetry-aware RMS coordinate error at the observed points (canonical units)."""
-
-    @property
-    def M_gt(self) -> np.ndarray:
-        M = np.eye(4)
-        M[:3, :3] = self.sample.scale * self.sample.R
-        M[:3, 3] = self.sample.t
-        return M
 
 
 def _null(est: PoseEstimator, s: Sample, split: str, msg: str) -> ObjectResult:

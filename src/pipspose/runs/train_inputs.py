@@ -69,7 +69,8 @@ def build_pips_cache(
     """Run the trained sampler once on every training object and cache its points
     (``pips_c``: P_C; ``pips_s``/``pips_s_no_c``: P_S, falling back to P_C with fewer
     than 3, as at inference)."""
-    from pipspose.models.sampler import load_sampler, select_points
+    from pipspose.models.sampler import select_points
+    from pipspose.training.sampler_stage import load_sampler
 
     if not sampler_ckpt.is_file():
         raise DataFormatError(

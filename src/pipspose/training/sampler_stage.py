@@ -24,11 +24,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import torch
 
-from pipspose.errors import InputError
+from pipspose.errors import DataFormatError, InputError
 from pipspose.losses.sampler import (
     sparsity_kl,
     stability_loss,
@@ -36,10 +37,12 @@ from pipspose.losses.sampler import (
     voxel_cross_entropy,
 )
 from pipspose.models.sampler import PipsNet, SamplerConfig, SamplerOutput
+from pipspose.training.checkpoint import load_checkpoint
 from pipspose.training.data import TrainingSet, pick_indices
 from pipspose.training.pseudo_gt import PseudoGT
+from pipspose.training.selection import selection_records
 
-__all__ = ["SamplerStage", "SelectionStats", "evaluate_selection"]
+__all__ = ["SamplerStage", "SelectionStats", "evaluate_selection", "load_sampler"]
 
 #: Fewest candidates for which an object enters the PIPS-S losses.
 MIN_CANDIDATES = 3
@@ -252,10 +255,8 @@ def evaluate_selection(
     """Mechanics check of a trained sampler (eval mode, no Gumbel noise): realised
     sparsity and the stability of ``P_S`` against random subsets of ``P_C`` of the
     same size, using the teacher's Sigma from the pseudo ground truth. The means over
-    objects of :func:`pipspose.analysis.mechanics.selection_records` (one loop for both).
+    objects of :func:`pipspose.training.selection.selection_records` (one loop for both).
     """
-    from pipspose.analysis.mechanics import selection_records
-
     rec = selection_records(model, data, pgt, generator, num_random, batch_size)
 
     def mean(x: torch.Tensor) -> float:
@@ -274,3 +275,28 @@ def evaluate_selection(
         frac_better=mean(rec["better"]),
         objects=int((~torch.isnan(rec["eig_sel"])).sum()),
     )
+
+
+def load_sampler(ckpt_path: str | Path, map_location: str | torch.device = "cpu") -> PipsNet:
+    """Rebuild a trained :class:`PipsNet` from a sampler-stage checkpoint (its config
+    holds the :class:`SamplerConfig`), in eval mode.
+
+    Raises :class:`DataFormatError` naming the file when it is missing, corrupt, or not
+    a sampler checkpoint.
+    """
+    ck = load_checkpoint(ckpt_path, map_location=map_location)
+    stage = ck.config.get("stage", {}) if isinstance(ck.config, dict) else {}
+    if not isinstance(stage, dict) or "sampler" not in stage:
+        raise DataFormatError(
+            ckpt_path,
+            f"not a sampler checkpoint (config.stage has keys {sorted(stage) if isinstance(stage, dict) else stage!r}); "
+            "it is written by `pipspose train sampler`",
+        )
+    net = PipsNet(SamplerConfig.from_dict(stage["sampler"]))
+    try:
+        net.load_state_dict(ck.model)
+    except RuntimeError as err:
+        raise DataFormatError(
+            ckpt_path, f"weights do not fit the recorded SamplerConfig: {str(err)[:200]}"
+        ) from None
+    return net.eval()

@@ -21,6 +21,7 @@ import trimesh
 
 from pipspose.data.synthetic import scenes, shapes
 from pipspose.data.synthetic.presets import SynthPreset
+from pipspose.data.synthetic.seeds import frame_generator
 from pipspose.data.synthetic.shapenet_pools import (
     PoolReport,
     ShapeNetSource,
@@ -58,20 +59,6 @@ class Instance:
     """Chamfer distance to the category mean shape, millimetres at ``size_m``."""
     source: str = field(default="")
     """The OBJ of a ShapeNet model; empty for a procedural shape."""
-
-
-def frame_generator(seed: int, *key: object) -> torch.Generator:
-    """A generator seeded by a stable hash of ``(seed, *key)`` (no Python ``hash``, which
-    is salted per process).
-
-    >>> a = torch.rand(2, generator=frame_generator(0, "frame", "train", 3))
-    >>> torch.equal(a, torch.rand(2, generator=frame_generator(0, "frame", "train", 3)))
-    True
-    """
-    text = "/".join(str(k) for k in (seed, *key)).encode()
-    return torch.Generator().manual_seed(
-        int.from_bytes(hashlib.sha256(text).digest()[:8], "little") >> 1
-    )
 
 
 @lru_cache(maxsize=4096)

@@ -40,6 +40,7 @@ from scipy.spatial import cKDTree
 from pipspose.data.shapenet import normalise_vertices, read_shapenet_mesh
 from pipspose.data.synthetic import shapes
 from pipspose.data.synthetic.mug_handle import handle_faces
+from pipspose.data.synthetic.seeds import frame_generator
 from pipspose.errors import DataFormatError, InputError
 
 log = logging.getLogger(__name__)
@@ -180,7 +181,6 @@ def _readable_models(
         raise DataFormatError(d, f"synset folder {synset} not found")
     ids = sorted(p.name for p in d.iterdir() if p.is_dir())
     report.available[CATEGORY_OF_SYNSET[synset]] = len(ids)
-    from pipspose.data.synthetic.instances import frame_generator
 
     order = torch.randperm(len(ids), generator=frame_generator(seed, "shapenet", synset)).tolist()
     picked: list[tuple[str, str, trimesh.Trimesh]] = []
@@ -217,7 +217,6 @@ def shapenet_pools(
         ``{category: {pool: [(model_id, obj path, Chamfer to the medoid in units of the
         box diagonal)]}}`` for pools ``train``, ``test``, ``novel``, and the report.
     """
-    from pipspose.data.synthetic.instances import frame_generator
 
     root, report = Path(source.root).resolve(), PoolReport()
     if not root.is_dir():
