@@ -10,6 +10,7 @@ from pathlib import Path
 
 from pipspose.configs.rgb_inputs import RGB_INPUTS
 from pipspose.configs.run_presets import RUN_PRESETS, STRATEGIES, TRAIN_WHAT
+from pipspose.errors import InputError
 from pipspose.utils.device import device_arg
 
 __all__ = ["add_parser"]
@@ -23,10 +24,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="Train the PIPS stages into RUN. Rerunning resumes: finished stages "
         "are skipped, interrupted ones continue from their last checkpoint.",
     )
-    p.add_argument("what", choices=TRAIN_WHAT, help="which stage(s) to run")
+    p.add_argument(
+        "what",
+        choices=(*TRAIN_WHAT, "settings"),
+        help="which stage(s) to run; 'settings' lists every --set key of the preset with "
+        "its type, value and meaning",
+    )
     p.add_argument("--preset", choices=sorted(RUN_PRESETS), default="tiny", help="run size")
-    p.add_argument("--data", type=Path, required=True, help="dataset root")
-    p.add_argument("--out", type=Path, required=True, help="run folder")
+    p.add_argument("--data", type=Path, default=None, help="dataset root (required)")
+    p.add_argument("--out", type=Path, default=None, help="run folder (required)")
     p.add_argument("--category", action="append", default=None, help="category (repeatable)")
     p.add_argument("--device", default="cpu", type=device_arg, help="cpu | cuda | cuda:N")
     p.add_argument("--max-steps", type=int, default=None, help="cap every stage's steps")
@@ -53,11 +59,34 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--rgb", choices=RGB_INPUTS, default=None, help="RGB input of the fields (default: none)"
     )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="change any setting of the preset, nested ones by a dotted path "
+        "(field.group=O, student.max_steps=4000, sampler.rho=0.2, occlusion_prob=0.4; "
+        "tuples as 16,32,32); repeatable, applied after the other flags; "
+        "`pipspose train settings --preset P` lists the keys",
+    )
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
     p.set_defaults(func=_main)
 
 
 def _main(args: argparse.Namespace) -> int:
+    from pipspose.configs.overrides import apply_overrides, setting_rows
+
+    if args.what == "settings":
+        from pipspose.configs.run_presets import run_preset
+
+        cfg = apply_overrides(run_preset(args.preset), args.overrides)
+        for key, kind, value, doc in setting_rows(cfg):
+            print(f"{key:<28} {kind:<18} {value:<22} {doc}")
+        return 0
+    missing = [f for f, v in (("--data", args.data), ("--out", args.out)) if v is None]
+    if missing:
+        raise InputError(f"pipspose train {args.what} needs {' and '.join(missing)}")
     from pipspose.runs.train import resolve_config, run_training
 
     cfg = resolve_config(args.preset, args.data, args.category, args.max_steps)
@@ -75,6 +104,7 @@ def _main(args: argparse.Namespace) -> int:
         cfg = cfg.replace(**changes)
     if args.rgb is not None:
         cfg = cfg.with_rgb(args.rgb)
+    cfg = apply_overrides(cfg, args.overrides)
     rows = run_training(cfg, args.what, args.out, args.device, progress=not args.no_progress)
     if os.environ.get("RANK", "0") != "0":  # under torchrun rank 0 alone reports
         return 0

@@ -9,11 +9,11 @@ every checkpoint with :meth:`FieldConfig.to_dict` and rebuild it with
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
 from pipspose.configs.groups import GROUP_ORDERS
+from pipspose.configs.serial import ConfigMixin
 from pipspose.errors import InputError
 
 __all__ = ["FIELD_PRESETS", "LATER_KEYS", "FieldConfig", "field_preset"]
@@ -30,9 +30,11 @@ _IMPLS = ("fast", "naive")
 
 
 @dataclass(frozen=True)
-class FieldConfig:
+class FieldConfig(ConfigMixin):
     """Sizes and switches of the SO(3)-equivariant convolutional implicit network
     (paper Fig. so3_pipeline)."""
+
+    LATER_KEYS = LATER_KEYS
 
     backbone: str = "so3"
     """Encoder: ``"so3"`` (the paper's SO(3)-equivariant graph convolutions),
@@ -171,42 +173,6 @@ class FieldConfig:
         if self.backbone == "vn":  # one level, no pooling
             return need
         return (need - 1) * self.pool_ratio * self.pool_ratio + 1
-
-    def replace(self, **changes: Any) -> FieldConfig:
-        """A copy with some fields changed (validated again).
-
-        >>> field_preset("tiny").replace(uncertainty="scalar").uncertainty
-        'scalar'
-        """
-        return dataclasses.replace(self, **changes)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain-Python dict (tuples as lists) for checkpoints and JSON. Settings added
-        after checkpoints were first written (:data:`LATER_KEYS`) appear only where they
-        differ from their default, so older checkpoints and run folders still match."""
-        return {
-            k: list(v) if isinstance(v, tuple) else v
-            for k, v in dataclasses.asdict(self).items()
-            if not (k in LATER_KEYS and v == LATER_KEYS[k])
-        }
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> FieldConfig:
-        """Inverse of :meth:`to_dict`; unknown keys are an error, not ignored.
-
-        >>> cfg = field_preset("medium")
-        >>> FieldConfig.from_dict(cfg.to_dict()) == cfg
-        True
-        """
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise InputError(
-                f"unknown FieldConfig keys {unknown}; expected a subset of {sorted(names)}"
-            )
-        tuples = {"channels", "prop_channels", "head_hidden"}
-        kwargs: dict[str, Any] = {k: tuple(v) if k in tuples else v for k, v in d.items()}
-        return cls(**kwargs)
 
 
 def _one_of(name: str, value: str, allowed: tuple[str, ...]) -> None:

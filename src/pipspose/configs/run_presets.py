@@ -22,6 +22,7 @@ from pipspose.configs.augment_config import CloudAugment
 from pipspose.configs.field_presets import FieldConfig, field_preset
 from pipspose.configs.rgb_inputs import rgb_input_dim
 from pipspose.configs.sampler_presets import SamplerConfig, sampler_preset
+from pipspose.configs.serial import ConfigMixin
 from pipspose.configs.trainer_config import TrainerConfig
 from pipspose.errors import InputError
 
@@ -53,7 +54,7 @@ _UNCERTAINTIES = ("anisotropic", "scalar", "none")
 
 
 @dataclass(frozen=True)
-class RunConfig:
+class RunConfig(ConfigMixin):
     """Everything a ``pipspose train`` run needs (paper Sec. "Implementation")."""
 
     preset: str = "tiny"
@@ -250,14 +251,6 @@ class RunConfig:
         """
         return self.replace(rgb=mode, field=self.field.replace(rgb_dim=rgb_input_dim(mode)))
 
-    def replace(self, **changes: Any) -> RunConfig:
-        """A copy with some fields changed (validated again).
-
-        >>> run_preset("tiny").replace(categories=("mug",)).categories
-        ('mug',)
-        """
-        return dataclasses.replace(self, **changes)
-
     def with_max_steps(self, steps: int) -> RunConfig:
         """Every stage capped at ``steps`` steps (the ``--max-steps`` override).
 
@@ -281,45 +274,6 @@ class RunConfig:
             student=cap(self.student),
             sampler_warmup=min(self.sampler_warmup, steps // 2),
         )
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able dict (nested configs as dicts, tuples as lists)."""
-        out: dict[str, Any] = {}
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, FieldConfig | SamplerConfig):
-                v = v.to_dict()
-            elif isinstance(v, TrainerConfig):
-                v = dataclasses.asdict(v)
-            elif isinstance(v, tuple):
-                v = list(v)
-            out[f.name] = v
-        return out
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> RunConfig:
-        """Inverse of :meth:`to_dict`; unknown keys are an error.
-
-        >>> cfg = run_preset("cpu")
-        >>> RunConfig.from_dict(cfg.to_dict()) == cfg
-        True
-        """
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise InputError(f"unknown RunConfig keys {unknown}; expected {sorted(names)}")
-        kw = dict(d)
-        if "field" in kw:
-            kw["field"] = FieldConfig.from_dict(kw["field"])
-        if "sampler" in kw:
-            kw["sampler"] = SamplerConfig.from_dict(kw["sampler"])
-        for k in ("teacher", "sampler_train", "student"):
-            if k in kw:
-                kw[k] = TrainerConfig(**kw[k])
-        for k in ("categories", "query_mix"):
-            if k in kw:
-                kw[k] = tuple(kw[k])
-        return cls(**kw)
 
 
 def _trainer(steps: int, log_every: int, ckpt_every: int, lr: float = 1e-3) -> TrainerConfig:

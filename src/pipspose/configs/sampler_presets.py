@@ -3,10 +3,10 @@ and its named presets; no torch here, so the CLI parsers can read them."""
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from pipspose.configs.serial import ConfigMixin
 from pipspose.errors import InputError
 
 __all__ = ["GATE_RULES", "SAMPLER_PRESETS", "SamplerConfig", "sampler_preset"]
@@ -16,7 +16,7 @@ GATE_RULES = ("expected", "threshold")
 
 
 @dataclass(frozen=True)
-class SamplerConfig:
+class SamplerConfig(ConfigMixin):
     """Sizes and settings of the PIPS estimation network and of its pseudo ground
     truth (paper Secs. "Pseudo ground truth" and "Network architecture")."""
 
@@ -119,35 +119,6 @@ class SamplerConfig:
         129
         """
         return self.neighbors * self.pool_ratio**2 + 1
-
-    def replace(self, **changes: Any) -> SamplerConfig:
-        """A copy with some fields changed (validated again).
-
-        >>> sampler_preset("tiny").replace(rho=0.2).rho
-        0.2
-        """
-        return dataclasses.replace(self, **changes)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain-Python dict (tuples as lists) for checkpoints and JSON."""
-        return {
-            k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
-        }
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> SamplerConfig:
-        """Inverse of :meth:`to_dict`; unknown keys are an error.
-
-        >>> SamplerConfig.from_dict(sampler_preset("cpu").to_dict()) == sampler_preset("cpu")
-        True
-        """
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise InputError(f"unknown SamplerConfig keys {unknown}; expected {sorted(names)}")
-        tuples = {"channels", "unet_channels"}
-        kwargs: dict[str, Any] = {k: tuple(v) if k in tuples else v for k, v in d.items()}
-        return cls(**kwargs)
 
 
 #: Named presets: ``tiny`` (CPU minutes, tests), ``cpu`` (a laptop), ``paper`` (the

@@ -6,13 +6,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from pipspose.configs.serial import ConfigMixin
 from pipspose.errors import InputError
 
 __all__ = ["TrainerConfig"]
 
 
 @dataclass
-class TrainerConfig:
+class TrainerConfig(ConfigMixin):
     """Settings of the generic loop (stage-specific settings live in the stage)."""
 
     max_steps: int = 100
