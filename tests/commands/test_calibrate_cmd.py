@@ -17,7 +17,7 @@ from pipspose.pose.api import Prediction
 from pipspose.pose.calibration import CALIBRATION_FILE
 from pipspose.pose.estimator import PoseEstimator
 from pipspose.runs.evaluate import TEST_SPLITS, evaluate_synth
-from tests.commands.mini_run import N_POINTS, make_mini_data, make_random_run
+from pipspose.testing import N_POINTS, make_mini_data, make_random_run
 
 
 @pytest.fixture(scope="module")

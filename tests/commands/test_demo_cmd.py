@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 from pipspose.cli import main
-from pipspose.commands.demo_cmd import DemoConfig, run_demo
 from pipspose.errors import InputError
+from pipspose.runs.demo import DemoConfig, run_demo
 
 
 @pytest.fixture(scope="module")

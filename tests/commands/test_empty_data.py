@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pipspose.cli import main
-from tests.commands.mini_run import make_random_run
+from pipspose.testing import make_random_run
 from tests.data.fixtures.builders import Ball, render_balls, write_occluded_bop, write_official_nocs
 
 

@@ -23,7 +23,7 @@ from pipspose.runs.evaluate import (
     summarize_results,
     synth_samples,
 )
-from tests.commands.mini_run import N_POINTS, make_mini_data, make_random_run
+from pipspose.testing import N_POINTS, make_mini_data, make_random_run
 
 
 @pytest.fixture(scope="module")

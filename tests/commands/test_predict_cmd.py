@@ -14,10 +14,10 @@ import torch
 from PIL import Image
 
 from pipspose.cli import main
-from pipspose.commands.predict_cmd import match_frames
 from pipspose.evaluation.bop_results import read_bop_results
 from pipspose.pose.estimator import EstimatorConfig, PoseEstimator
-from tests.commands.mini_run import make_random_run
+from pipspose.pose.frame_files import match_frames
+from pipspose.testing import make_random_run
 from tests.pose.fakes import ExactField, GridSampler
 
 H, W = 60, 80

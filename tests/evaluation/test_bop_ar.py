@@ -18,7 +18,7 @@ from pipspose.evaluation.bop_ar import (
     score_groups,
     valid_gt_mask,
 )
-from pipspose.evaluation.bop_results import PoseEstimate
+from pipspose.evaluation.bop_results import BopEstimate
 from tests.evaluation.data.bop_fixture import GT, AnalyticRenderer, build_dataset
 
 FROZEN_CSV = Path(__file__).parent / "data" / "bop_results_frozen.csv"
@@ -49,9 +49,9 @@ def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return build_dataset(tmp_path_factory.mktemp("bop") / "tiny")
 
 
-def _gt_estimates() -> list[PoseEstimate]:
+def _gt_estimates() -> list[BopEstimate]:
     return [
-        PoseEstimate(1, im, obj, 1.0, R, t, 0.1)
+        BopEstimate(1, im, obj, 1.0, R, t, 0.1)
         for im, gts in GT.items()
         for obj, R, t, visib in gts
         if visib >= 0.1
@@ -89,7 +89,7 @@ def test_targets_default_to_visible_gt_instances(dataset: Path, tmp_path: Path) 
 
 def test_only_top_inst_count_estimates_are_evaluated(dataset: Path) -> None:
     ests = _gt_estimates()
-    wrong = PoseEstimate(1, 0, 1, 2.0, GT[0][0][1], GT[0][0][2] + [300.0, 0, 0], 0.1)
+    wrong = BopEstimate(1, 0, 1, 2.0, GT[0][0][1], GT[0][0][2] + [300.0, 0, 0], 0.1)
     s = evaluate_bop19(dataset, [wrong, *ests], renderer=AnalyticRenderer())
     # Image 0 has inst_count 1 for object 1: the wrong, higher-scored estimate is the one
     # evaluated, the exact one is dropped, so 4 of 5 targets are found at every threshold.

@@ -11,7 +11,7 @@ import torch
 from pipspose.errors import DataFormatError
 from pipspose.evaluation.bop_results import (
     BOP_RESULTS_HEADER,
-    PoseEstimate,
+    BopEstimate,
     average_time_per_image,
     read_bop_results,
     write_bop_results,
@@ -21,11 +21,11 @@ from pipspose.geometry.rotations import random_rotations
 ROW_R = "1 0 0 0 1 0 0 0 1"
 
 
-def _estimates(n: int) -> list[PoseEstimate]:
+def _estimates(n: int) -> list[BopEstimate]:
     R = random_rotations(n, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
     rng = np.random.default_rng(3)
     return [
-        PoseEstimate(
+        BopEstimate(
             2,
             i // 2,
             1 + i % 3,

@@ -14,8 +14,8 @@ from pipspose.errors import DataFormatError
 from pipspose.models.field import ImplicitField
 from pipspose.models.sampler import PipsNet, sampler_preset
 from pipspose.pose.estimator import PoseEstimator, sampler_path
+from pipspose.testing import N_POINTS, make_random_run
 from pipspose.training.checkpoint import save_checkpoint
-from tests.commands.mini_run import N_POINTS, make_random_run
 
 
 def _add_no_c(run: Path) -> None:

@@ -8,33 +8,18 @@ from pathlib import Path
 import pytest
 import torch
 
-from pipspose.data.synthetic import generate as gen
 from pipspose.errors import DataFormatError, InputError
 from pipspose.pose.estimator import EstimatorConfig, PoseEstimator
 from pipspose.runs.evaluate import evaluate_synth
-from pipspose.runs.train import resolve_config, run_training
-from pipspose.testing import torch_threads
+from pipspose.testing import make_trained_run, mini_preset
 
-MINI = gen.SynthPreset(
-    "mini_teacher_only",
-    ("laptop",),
-    gen._frames(4, 1),
-    width=96,
-    height=72,
-    instances=1,
-    test_instances=1,
-    chamfer_points=200,
-)
+MINI = mini_preset("mini_teacher_only", ("laptop",), train=4, test=1, width=96, height=72)
 
 
 @pytest.fixture(scope="module")
 def teacher_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp("teacher_only")
-    data, run = root / "data", root / "run"
-    gen.generate_dataset(data, MINI, "nocs", seed=0, workers=1, progress=False, figure=False)
-    cfg = resolve_config("tiny", data, ["laptop"], 2).replace(teacher_queries=64)
-    with torch_threads(1):
-        run_training(cfg, "teacher", run, "cpu", False)
+    run, data = make_trained_run(root, MINI, "teacher", teacher_queries=64)
     assert not (run / "laptop" / "sampler").exists()
     return run, data
 

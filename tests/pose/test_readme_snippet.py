@@ -6,7 +6,6 @@ flags (``--depth-encoding``) from ``pipspose predict``."""
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import io
 import json
 import os
@@ -17,9 +16,8 @@ import pytest
 
 import pipspose
 from pipspose.cli import main
-from pipspose.data.synthetic import generate as gen
 from pipspose.errors import DataFormatError, InputError
-from tests.commands.mini_run import MINI, make_random_run
+from pipspose.testing import make_mini_data, make_random_run, mini_preset
 
 ROOT = Path(__file__).resolve().parents[2]
 FRAME = "CAMERA/test_holdout_pose/00000/0001"
@@ -39,11 +37,8 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """``DIR/pipspose_demo/{data,run}`` as ``pipspose demo`` leaves them, at a tiny size:
     laptops at 160x120 (as the tiny preset) and a random-weight laptop run."""
     root = tmp_path_factory.mktemp("readme")
-    preset = dataclasses.replace(
-        MINI, name="mini_laptop", categories=("laptop",), width=160, height=120
-    )
-    data = root / "pipspose_demo" / "data"
-    gen.generate_dataset(data, preset, "nocs", seed=3, workers=1, progress=False, figure=False)
+    preset = mini_preset("mini_laptop", ("laptop",), width=160, height=120)
+    make_mini_data(root / "pipspose_demo" / "data", preset, seed=3)
     make_random_run(root / "pipspose_demo" / "run", diagonal=1.0, sampler_h=4, category="laptop")
     return root
 

@@ -24,7 +24,7 @@ from pipspose.evaluation.pose_errors import rotation_errors_deg, translation_err
 from pipspose.pose.estimator import EstimatorConfig, PoseEstimator
 from pipspose.runs import evaluate as eval_run
 from pipspose.runs.evaluate import TEST_SPLITS, estimate_samples, synth_samples
-from tests.commands.mini_run import N_POINTS, make_mini_data, make_random_run
+from pipspose.testing import N_POINTS, make_mini_data, make_random_run
 from tests.pose.fakes import GridSampler
 
 AMP = 0.02

@@ -9,34 +9,25 @@ from pathlib import Path
 
 import pytest
 
-from pipspose.data.synthetic import generate as gen
+from pipspose.testing import make_trained_run, mini_preset
 
-MINI = gen.SynthPreset(
-    "mini_report",
-    ("laptop",),
-    gen._frames(4, 2),
-    width=96,
-    height=72,
-    instances=1,
-    test_instances=1,
-    chamfer_points=200,
-)
+MINI = mini_preset("mini_report", ("laptop",), train=4, test=2, width=96, height=72)
 
 
 @pytest.fixture(scope="session")
 def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """``(run, data)`` folders of a 2-step run."""
     from pipspose.cli import main
-    from pipspose.runs.train import resolve_config, run_training
 
-    root = tmp_path_factory.mktemp("report_run")
-    data, run = root / "data", root / "run"
-    gen.generate_dataset(data, MINI, "nocs", seed=0, workers=1, progress=False, figure=False)
-    cfg = resolve_config("tiny", data, ["laptop"], 2)
-    cfg = cfg.replace(
-        sampler=cfg.sampler.replace(pgt_queries=512), teacher_queries=128, student_queries=64
+    run, data = make_trained_run(
+        tmp_path_factory.mktemp("report_run"),
+        MINI,
+        "all",
+        teacher_queries=128,
+        student_queries=64,
+        pgt_queries=512,
+        threads=None,  # torch's own thread count (OMP_NUM_THREADS), not the builder's 1
     )
-    run_training(cfg, "all", run, "cpu", False)
     rc = main(
         [
             "eval",

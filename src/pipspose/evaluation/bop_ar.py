@@ -59,7 +59,7 @@ from pipspose.evaluation.bop_errors import (
     spheres_overlap,
     vsd,
 )
-from pipspose.evaluation.bop_results import PoseEstimate, average_time_per_image, read_bop_results
+from pipspose.evaluation.bop_results import BopEstimate, average_time_per_image, read_bop_results
 from pipspose.geometry.symmetry import SymmetryTransforms, bop_symmetry_transforms
 
 __all__ = [
@@ -265,7 +265,7 @@ class _TimedRenderer:
 
 
 def _errors(
-    ests: Sequence[PoseEstimate],
+    ests: Sequence[BopEstimate],
     gts: Sequence[GtPose],
     K: np.ndarray,
     depth: np.ndarray,
@@ -304,7 +304,7 @@ def _errors(
 
 def evaluate_bop19(
     dataset_dir: str | os.PathLike[str],
-    results: str | os.PathLike[str] | Sequence[PoseEstimate],
+    results: str | os.PathLike[str] | Sequence[BopEstimate],
     targets: str | os.PathLike[str] | None = None,
     split: str = "test",
     renderer: DepthRenderer | None = None,
@@ -370,7 +370,7 @@ def evaluate_bop19(
         if tg.obj_id not in models_info:
             raise DataFormatError(info_path, f"object {tg.obj_id} of the targets is missing")
         by_image[(tg.scene_id, tg.im_id)][tg.obj_id] = tg.inst_count
-    ests_by: dict[tuple[int, int, int], list[PoseEstimate]] = defaultdict(list)
+    ests_by: dict[tuple[int, int, int], list[BopEstimate]] = defaultdict(list)
     for e in ests:
         ests_by[(e.scene_id, e.im_id, e.obj_id)].append(e)
 

@@ -21,7 +21,7 @@ from pipspose.errors import DataFormatError
 
 __all__ = [
     "BOP_RESULTS_HEADER",
-    "PoseEstimate",
+    "BopEstimate",
     "read_bop_results",
     "write_bop_results",
     "format_bop_results",
@@ -33,8 +33,10 @@ _COLUMNS = BOP_RESULTS_HEADER.split(",")
 
 
 @dataclass(frozen=True, eq=False)  # arrays: compare fields explicitly
-class PoseEstimate:
-    """One estimate: ``x_cam = R @ x_model + t``, ``R`` (3, 3), ``t`` (3,) mm."""
+class BopEstimate:
+    """One row of a BOP19 results file: ``x_cam = R @ x_model + t``, ``R`` (3, 3), ``t``
+    (3,) mm (the estimator's batch output is :class:`pipspose.pose.estimator.PoseEstimate`;
+    :meth:`pipspose.pose.api.Prediction.bop_estimate` makes one of these)."""
 
     scene_id: int
     im_id: int
@@ -50,10 +52,10 @@ def _fmt(x: float) -> str:
     return repr(float(x))
 
 
-def format_bop_results(estimates: Iterable[PoseEstimate]) -> str:
+def format_bop_results(estimates: Iterable[BopEstimate]) -> str:
     """The CSV text of ``estimates`` (header included).
 
-    >>> e = PoseEstimate(1, 3, 5, 0.9, np.eye(3), np.array([0.0, 0.0, 500.0]), 0.25)
+    >>> e = BopEstimate(1, 3, 5, 0.9, np.eye(3), np.array([0.0, 0.0, 500.0]), 0.25)
     >>> print(format_bop_results([e]))
     scene_id,im_id,obj_id,score,R,t,time
     1,3,5,0.9,1.0 0.0 0.0 0.0 1.0 0.0 0.0 0.0 1.0,0.0 0.0 500.0,0.25
@@ -69,7 +71,7 @@ def format_bop_results(estimates: Iterable[PoseEstimate]) -> str:
     return "\n".join(lines)
 
 
-def write_bop_results(path: str | os.PathLike[str], estimates: Sequence[PoseEstimate]) -> None:
+def write_bop_results(path: str | os.PathLike[str], estimates: Sequence[BopEstimate]) -> None:
     """Write ``estimates`` as a BOP19 results CSV (atomic: temporary file + rename)."""
     atomic_write_bytes(path, (format_bop_results(estimates) + "\n").encode("ascii"))
 
@@ -101,7 +103,7 @@ def _parse_floats(path: Path, line_no: int, col: str, s: str, n: int) -> np.ndar
     return np.asarray(vals, dtype=np.float64)
 
 
-def read_bop_results(path: str | os.PathLike[str]) -> list[PoseEstimate]:
+def read_bop_results(path: str | os.PathLike[str]) -> list[BopEstimate]:
     """Read a BOP19 results CSV; malformed rows raise :class:`DataFormatError` naming
     the line number and the column. Blank lines are skipped."""
     p = Path(path)
@@ -111,7 +113,7 @@ def read_bop_results(path: str | os.PathLike[str]) -> list[PoseEstimate]:
         text = p.read_text(encoding="utf-8")
     except UnicodeDecodeError as err:
         raise DataFormatError(p, f"not UTF-8 text: {err}") from None
-    out: list[PoseEstimate] = []
+    out: list[BopEstimate] = []
     times: dict[tuple[int, int], float] = {}
     for line_no, raw in enumerate(text.splitlines(), start=1):
         line = raw.strip()
@@ -146,14 +148,14 @@ def read_bop_results(path: str | os.PathLike[str]) -> list[PoseEstimate]:
                 f"earlier for scene {scene_id} image {im_id} (one run time per image)",
             )
         times.setdefault(key, float(time))
-        out.append(PoseEstimate(scene_id, im_id, obj_id, float(score), R, t, float(time)))
+        out.append(BopEstimate(scene_id, im_id, obj_id, float(score), R, t, float(time)))
     return out
 
 
-def average_time_per_image(estimates: Sequence[PoseEstimate]) -> float:
+def average_time_per_image(estimates: Sequence[BopEstimate]) -> float:
     """Mean run time over images, or -1.0 when any estimate's time is negative (unknown).
 
-    >>> average_time_per_image([PoseEstimate(1, 0, 1, 1.0, np.eye(3), np.zeros(3), 0.5)])
+    >>> average_time_per_image([BopEstimate(1, 0, 1, 1.0, np.eye(3), np.zeros(3), 0.5)])
     0.5
     """
     times: dict[tuple[int, int], float] = {}

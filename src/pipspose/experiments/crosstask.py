@@ -18,7 +18,6 @@ instance experiment's student with its own sampler (``PIPS_INS``), BOP19 AR.
 from __future__ import annotations
 
 import csv
-import dataclasses
 import json
 import logging
 import math
@@ -40,7 +39,7 @@ from pipspose.experiments.common import (
     train_variant,
     write_tables,
 )
-from pipspose.utils.atomic import atomic_write_json
+from pipspose.runs.sdf import train_sdf_fields
 
 __all__ = ["MC_RES", "read_curve", "reconstruct", "run"]
 
@@ -64,50 +63,6 @@ def read_curve(log_csv: Path, name: str = "eval_sdf_l1") -> tuple[list[int], lis
                 steps.append(int(row["step"]))
                 vals.append(float(row["value"]))
     return steps, vals
-
-
-def _train_sdf(ctx: ExperimentContext, cfg: Any, run_dir: Path, cat: str) -> dict[str, Any]:
-    """Train both SDF fields of one category (resuming); their records."""
-    from pipspose.runs.train_inputs import build_pips_cache
-    from pipspose.training.data import load_training_set
-    from pipspose.training.distributed import DistInfo
-    from pipspose.training.sdf_stage import SdfStage, meshes_for
-    from pipspose.training.trainer import train
-
-    dev = torch.device(ctx.device)
-    tset = load_training_set(cfg.data, cfg.train_split, cat, cfg.n_points,
-                             torch.Generator().manual_seed(cfg.seed), fmt="nocs",
-                             sym_steps=cfg.sym_steps)  # fmt: skip
-    meshes = meshes_for(tset, cfg.data)
-    pips = build_pips_cache(run_dir / cat / "sampler" / "checkpoint.pt", tset, "pips_c")
-    out = {}
-    steps = cfg.student.max_steps
-    every = max(1, steps // CURVE_POINTS)
-    for strategy in STRATEGIES:
-        stage = SdfStage(
-            data=tset, field_cfg=cfg.field.replace(sdf=True, uncertainty="none"),
-            strategy=strategy, name=f"sdf_{strategy}", batch_size=cfg.batch_size,
-            num_queries=cfg.student_queries, noise=cfg.noise,
-            pips=pips if strategy == "pips_c" else None, meshes=meshes,
-            eval_every=every, final_step=steps, device=dev,
-        )  # fmt: skip
-        # log (and evaluate) about 10 times per run, and at the end: the training curve
-        tcfg = dataclasses.replace(cfg.student, seed=cfg.seed, progress=ctx.progress,
-                                   log_every=every)  # fmt: skip
-        res = train(stage, tcfg, run_dir / cat, DistInfo(device=dev))
-        wall_path = run_dir / cat / stage.name / "wall.json"
-        old = json.loads(wall_path.read_text())["wall_s"] if wall_path.is_file() else 0.0
-        if res.steps > res.resumed_from:
-            atomic_write_json(wall_path, {"wall_s": old + res.wall_s})
-        out[strategy] = {
-            "folder": run_dir / cat / stage.name,
-            "wall_s": old + (res.wall_s if res.steps > res.resumed_from else 0.0),
-            "queries": float(pips.count.float().mean())
-            if strategy == "pips_c"
-            else float(cfg.student_queries),
-            "diagonal": float(tset.diagonal),
-        }
-    return out
 
 
 @torch.no_grad()
@@ -259,7 +214,9 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
         run_training(cfg, "teacher", run_dir, ctx.device, ctx.progress)
         run_training(cfg, "sampler", run_dir, ctx.device, ctx.progress)
         for cat in cfg.categories:
-            trained = _train_sdf(ctx, cfg, run_dir, cat)
+            trained = train_sdf_fields(
+                cfg, run_dir, cat, STRATEGIES, ctx.device, ctx.progress, CURVE_POINTS
+            )
             diag = trained["dense"]["diagonal"]
             recon = _recon_eval(ctx, data, cat, {k: v["folder"] for k, v in trained.items()},
                                 diag, cfg.n_points)  # fmt: skip

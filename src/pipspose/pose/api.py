@@ -27,7 +27,7 @@ from pipspose.errors import InputError
 from pipspose.pose.inputs import Frame, InputLimits, check_valid_points, load_frame
 
 if TYPE_CHECKING:
-    from pipspose.evaluation.bop_results import PoseEstimate as BopEstimate
+    from pipspose.evaluation.bop_results import BopEstimate
 
 __all__ = ["FrameEstimator", "Prediction", "predict_frame", "run_min_points"]
 
@@ -196,13 +196,13 @@ class Prediction:
         ``models_info.json``) maps it to a model's frame as
         :func:`pipspose.runs.eval_export.bop_estimates` does.
         """
-        from pipspose.evaluation.bop_results import PoseEstimate
+        from pipspose.evaluation.bop_results import BopEstimate
 
         t_mm = np.asarray(self.t, np.float64) * 1000.0
         if model_centre_mm is not None:
             t_mm = t_mm - self.R @ np.asarray(model_centre_mm, np.float64)
         total = float(self.timings.get("total", -1.0))
-        return PoseEstimate(int(scene_id), int(im_id), int(obj_id), self.score, self.R, t_mm, total)
+        return BopEstimate(int(scene_id), int(im_id), int(obj_id), self.score, self.R, t_mm, total)
 
 
 def run_min_points(estimator: FrameEstimator) -> int:

@@ -89,7 +89,7 @@ def predict_nocs(args: argparse.Namespace) -> Path:
 def bop_estimates(results: Sequence[ObjectResult], models_info: dict[int, Any]) -> list[Any]:
     """BOP19 estimates (model frame, mm) of instance-level results; ``time`` is the
     image's total estimation time, as the BOP format asks."""
-    from pipspose.evaluation.bop_results import PoseEstimate
+    from pipspose.evaluation.bop_results import BopEstimate
 
     per_image: dict[tuple[int, int], float] = {}
     keyed = []
@@ -107,7 +107,7 @@ def bop_estimates(results: Sequence[ObjectResult], models_info: dict[int, Any]) 
         # x_cam = s R x + t with x = (x_model - centre) / s  =>  t_model = t - R centre.
         t_mm = r.M_pred[:3, 3] * 1000.0 - R @ centre_mm
         out.append(
-            PoseEstimate(key[0], key[1], int(r.sample.obj_id), r.score, R, t_mm, per_image[key])  # type: ignore[arg-type]
+            BopEstimate(key[0], key[1], int(r.sample.obj_id), r.score, R, t_mm, per_image[key])  # type: ignore[arg-type]
         )
     return out
 

@@ -8,9 +8,9 @@ import json
 from pathlib import Path
 
 from pipspose.configs.run_presets import LEGACY_DEFAULTS, RunConfig
-from pipspose.errors import DataFormatError
+from pipspose.errors import DataFormatError, InputError
 
-__all__ = ["LOOSE_KEYS", "check_run_config", "find_categories"]
+__all__ = ["LOOSE_KEYS", "check_run_config", "find_categories", "resolve_category"]
 
 #: RunConfig fields that may change between calls on one run folder: the trainer
 #: settings (steps, logging; checked per stage by the trainer), the student's switches
@@ -80,3 +80,26 @@ def find_categories(run: Path, student: str = "student") -> list[str]:
             "train` (baselines: `pipspose train student --strategy ...`)",
         )
     return cats
+
+
+def resolve_category(run: Path, category: str | None, student: str) -> str:
+    """The category to estimate in ``run`` (``--category``, or the run's only trained
+    one), checked: trained with the field ``student`` and category level (not a BOP
+    ``obj_<id>``)."""
+    trained = find_categories(run, student)
+    if category is None:
+        if len(trained) != 1:
+            raise InputError(f"--category is needed: {run} has {len(trained)} trained: {trained}")
+        category = trained[0]
+    if category not in trained:
+        raise InputError(
+            f"--category {category!r} is not trained in {run} (trained: {', '.join(trained)}); "
+            "pass one of them or train it with `pipspose train all --category ...`"
+        )
+    if category.startswith("obj_") and category[4:].isdigit():
+        raise InputError(
+            f"--category {category} is an instance-level (BOP) object of {run}; predict "
+            "handles category-level runs (instance level needs the CAD model's size: use "
+            "`pipspose eval bop --run RUN --data DIR`)"
+        )
+    return category
