@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from pipspose.models.sampler import load_sampler
+from pipspose.training.sampler_stage import load_sampler
 from pipspose.training.data import load_training_set
 
 

@@ -18,10 +18,10 @@ from pipspose.analysis.mechanics import (
 )
 from pipspose.cli import main
 from pipspose.errors import DataFormatError, InputError
-from pipspose.models.sampler import load_sampler
 from pipspose.runs.train import run_training
 from pipspose.training.data import load_training_set
 from pipspose.training.pseudo_gt import load_pseudo_gt
+from pipspose.training.sampler_stage import load_sampler
 from pipspose.training.selection import random_subset_masks, selection_records, subset_stability
 from tests.training.conftest import make_mini_dataset, small_run_config
 
