@@ -40,7 +40,7 @@ from pipspose.data.bop_io import (
     write_targets,
 )
 from pipspose.evaluation.bop_ar import evaluate_bop19
-from pipspose.evaluation.bop_results import PoseEstimate, write_bop_results
+from pipspose.evaluation.bop_results import BopEstimate, write_bop_results
 
 W, H = 640, 480
 K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
@@ -126,7 +126,7 @@ def build(root: Path, instances: int, seed: int) -> tuple[Path, float]:
             bad = rng.random() < 1 / 7
             R_e = _small_rotation(rng, 40.0 if bad else 3.0) @ R
             t_e = t + rng.normal(size=3) * (60.0 if bad else 4.0)
-            ests.append(PoseEstimate(1, im, int(obj), float(rng.random()), R_e, t_e, 0.1))
+            ests.append(BopEstimate(1, im, int(obj), float(rng.random()), R_e, t_e, 0.1))
         cams[im] = CameraInfo(K, 1.0)
         for obj, c in zip(*np.unique(objs, return_counts=True)):
             targets.append(Target(1, im, int(obj), int(c)))

@@ -1,7 +1,6 @@
 import dataclasses
 
-from pipspose.configs.run_presets import RUN_PRESETS, RunConfig, run_preset
-from pipspose.experiments.common import SYNTH_PRESET
+from pipspose.configs.run_presets import RUN_PRESETS, SYNTH_PRESET, RunConfig, run_preset
 
 
 def test_every_run_preset_round_trips_and_has_synthetic_data():

@@ -26,7 +26,7 @@ from pipspose.configs.serial import ConfigMixin
 from pipspose.configs.trainer_config import TrainerConfig
 from pipspose.errors import InputError
 
-__all__ = ["LEGACY_DEFAULTS", "RUN_PRESETS", "RunConfig", "run_preset"]
+__all__ = ["LEGACY_DEFAULTS", "RUN_PRESETS", "SYNTH_PRESET", "RunConfig", "run_preset"]
 
 #: RunConfig keys added after run folders were first written, with the value every
 #: older run had: a ``run_config.json`` without the key is read as having this value
@@ -356,6 +356,13 @@ _CPU = RunConfig(
     sampler_train=_trainer(300, 20, 100),
     student=_cosine(2000, 500),
 )
+
+#: Synthetic data preset of each run preset (tiny data for the tiny runs, the full
+#: ShapeNet-C-style benchmark otherwise).
+SYNTH_PRESET = {
+    "tiny": "tiny", "small": "tiny", "cpu": "cpu", "medium": "default", "paper": "default"
+}  # fmt: skip
+
 
 #: Named presets. ``tiny``: ``train all`` on the tiny synthetic data in <= 15 min on a
 #: 2-core CPU (one category, measured in docs/performance.md); ``small``: the same data,

@@ -7,17 +7,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pipspose.configs.run_presets import RUN_PRESETS
+from pipspose.configs.run_presets import RUN_PRESETS, SYNTH_PRESET
 from pipspose.errors import InputError
 from pipspose.utils.device import check_device
 
 __all__ = ["SYNTH_PRESET", "ExperimentContext"]
-
-#: Synthetic data preset of each run preset (tiny data for the tiny runs, the full
-#: ShapeNet-C-style benchmark otherwise).
-SYNTH_PRESET = {
-    "tiny": "tiny", "small": "tiny", "cpu": "cpu", "medium": "default", "paper": "default"
-}  # fmt: skip
 
 
 @dataclass

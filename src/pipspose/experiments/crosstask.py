@@ -51,7 +51,7 @@ MC_RES = 32
 CURVE_POINTS = 10
 #: Test objects reconstructed per category.
 N_RECON = 3
-STRATEGIES = ("dense", "pips_c")
+SDF_STRATEGIES = ("dense", "pips_c")
 
 
 def read_curve(log_csv: Path, name: str = "eval_sdf_l1") -> tuple[list[int], list[float]]:
@@ -205,7 +205,7 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
     from pipspose.runs.train import run_training
 
     data = ensure_data(ctx)
-    rec: dict[str, dict[str, list[float]]] = {s: {} for s in STRATEGIES}
+    rec: dict[str, dict[str, list[float]]] = {s: {} for s in SDF_STRATEGIES}
     curves: dict[str, list[tuple[list[int], list[float]]]] = {}
     figures = []
     for seed in ctx.seeds:
@@ -215,14 +215,14 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
         run_training(cfg, "sampler", run_dir, ctx.device, ctx.progress)
         for cat in cfg.categories:
             trained = train_sdf_fields(
-                cfg, run_dir, cat, STRATEGIES, ctx.device, ctx.progress, CURVE_POINTS
+                cfg, run_dir, cat, SDF_STRATEGIES, ctx.device, ctx.progress, CURVE_POINTS
             )
             diag = trained["dense"]["diagonal"]
             recon = _recon_eval(ctx, data, cat, {k: v["folder"] for k, v in trained.items()},
                                 diag, cfg.n_points)  # fmt: skip
             if seed == ctx.seeds[0]:
                 figures.append(_render(ctx, recon, cat))
-            for s in STRATEGIES:
+            for s in SDF_STRATEGIES:
                 d = rec[s]
                 for key in ("eval_sdf_l1", "eval_sdf_l1_near"):
                     st, vals = read_curve(trained[s]["folder"] / "log.csv", key)
@@ -238,10 +238,10 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
     figures.insert(0, _plot_curves(ctx, curves))
     rows: list[dict[str, Any]] = [
         {"part": "(a) SDF", "method": {"dense": "random (dense)", "pips_c": "PIPS-C (pose sampler)"}[s],
-         **rec[s]} for s in STRATEGIES
+         **rec[s]} for s in SDF_STRATEGIES
     ]  # fmt: skip
-    a_dense, a_pips = (mean_std(rec[s]["auc_eval_sdf_l1"])[0] for s in STRATEGIES)
-    c_dense, c_pips = (mean_std(rec[s]["chamfer_mm"])[0] for s in STRATEGIES)
+    a_dense, a_pips = (mean_std(rec[s]["auc_eval_sdf_l1"])[0] for s in SDF_STRATEGIES)
+    c_dense, c_pips = (mean_std(rec[s]["chamfer_mm"])[0] for s in SDF_STRATEGIES)
     faster = a_pips < a_dense
     closer = c_pips <= c_dense
     word = ("reproduces" if faster and closer else
