@@ -248,9 +248,10 @@ def _train_category(
         t_stage = time.perf_counter()
         try:
             res = train(stage, tcfg, cat_dir, info)
-        except BaseException:
-            # An interrupt (or a failure) keeps its wall time and the step it saved, so
-            # the run's totals (train_summary.stage_totals) cover the whole run.
+        except KeyboardInterrupt:
+            # An interrupt keeps its wall time and the step it saved, so the run's
+            # totals (train_summary.stage_totals) cover the whole run; a refused or
+            # diverged call (PipsposeError) leaves the record as it found it.
             ckpt = cat_dir / stage.name / "checkpoint.pt"
             saved = _saved_step(ckpt)
             record(
