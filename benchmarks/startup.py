@@ -8,7 +8,8 @@ a frame, one cold ``pipspose predict`` (a fresh process each run, the shipped mo
 ``--frame F`` is a synthetic frame prefix (``F_color.png``, ``F_depth.png``,
 ``F_mask.png``, ``F_gt.json``, depth packed as ``nocs_camera``, instance 1). Each
 command runs ``--repeats`` times in a fresh process with no thread variables set; one
-JSON line per command with the median, minimum and maximum wall seconds, and the modules
+JSON line per command with the median, minimum and maximum wall seconds (beside a bare
+``import torch``, the floor of any command that estimates), and the modules
 a bare ``--help`` imported that make start-up slow (none expected).
 """
 
@@ -58,6 +59,10 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     exe = [sys.executable, "-m", "pipspose"]
     rows = [
+        {
+            "command": "python3 -c 'import torch' (the floor)",
+            **_time([sys.executable, "-c", "import torch"], a.repeats),
+        },
         {"command": "pipspose --help", **_time([*exe, "--help"], a.repeats)},
         {"command": "pipspose predict --help", **_time([*exe, "predict", "--help"], a.repeats)},
     ]

@@ -16,6 +16,8 @@ def test_startup_times_help_and_finds_no_heavy_import(
     mod = load_script("startup")
     assert mod.main(["--repeats", "1"]) == 0
     lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
-    assert [r["command"] for r in lines[:2]] == ["pipspose --help", "pipspose predict --help"]
-    assert all(r["median_s"] > 0 for r in lines[:2])
+    names = [r["command"] for r in lines[:3]]
+    assert names[1:] == ["pipspose --help", "pipspose predict --help"]
+    assert names[0].startswith("python3 -c 'import torch'")
+    assert all(r["median_s"] > 0 for r in lines[:3])
     assert lines[-1]["help_imports_heavy"] == []

@@ -7,6 +7,13 @@ import subprocess
 import sys
 
 
+def _imported_by(code: str) -> str:
+    """What ``code`` (run in a fresh interpreter) prints."""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    return out.stdout.strip()
+
+
 def test_configs_and_cli_parsers_import_without_torch() -> None:
     code = (
         "import sys; import pipspose.cli as c; c.build_parser(); "
@@ -14,9 +21,7 @@ def test_configs_and_cli_parsers_import_without_torch() -> None:
         "heavy = [m for m in ('torch', 'trimesh', 'scipy', 'numba') if m in sys.modules]; "
         "print(heavy)"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "[]", out.stdout
+    assert _imported_by(code) == "[]"
 
 
 def test_synthetic_names_match_the_generator() -> None:
@@ -48,6 +53,4 @@ def test_the_predict_path_skips_scipy_stats_and_numba() -> None:
         "farthest_point_indices as f; f(torch.rand(500, 3), 64, torch.Generator()); "
         "print([m for m in ('scipy.stats', 'numba') if m in sys.modules])"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "[]", out.stdout
+    assert _imported_by(code) == "[]"
