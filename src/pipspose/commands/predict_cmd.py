@@ -92,7 +92,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--threads",
         type=int,
         default=0,
-        help="CPU threads for torch (0: torch's default; 1 is fastest on a busy machine)",
+        help="CPU threads for torch (0: keep the CLI's setting, i.e. `pipspose --threads N`, "
+        "default 1, the fastest on a busy machine)",
     )
     p.add_argument(
         "--student",
@@ -112,7 +113,7 @@ def _check_args(args: argparse.Namespace, frames: list[FrameFiles]) -> None:
     if args.out.exists() and not args.out.is_dir():
         raise InputError(f"--out {args.out} is a file; give a folder for the outputs")
     if args.threads < 0:
-        raise InputError(f"--threads must be >= 0 (0 = torch's default), got {args.threads}")
+        raise InputError(f"--threads must be >= 0 (0 = the CLI's setting), got {args.threads}")
     if args.instance is not None and not 0 <= args.instance < 2**16:
         raise InputError(f"--instance must be an id in 0..65535, got {args.instance}")
     if args.bop_csv is None:
