@@ -20,6 +20,7 @@ an interruption (or a second run) does only what is left.
 from __future__ import annotations
 
 import argparse
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,8 @@ from pipspose.configs.run_presets import RUN_PRESETS
 from pipspose.utils.device import device_arg
 
 __all__ = ["add_parser"]
+
+log = logging.getLogger(__name__)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -77,7 +80,7 @@ def _print_summary(summary: dict[str, Any]) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
-    from pipspose.runs.demo import DemoConfig, run_demo
+    from pipspose.runs.demo import DemoConfig, ReportWriter, run_demo
 
     cfg = DemoConfig(
         args.out,
@@ -89,5 +92,13 @@ def _main(args: argparse.Namespace) -> int:
         frames=args.frames,
         progress=not args.no_progress,
     )
-    _print_summary(run_demo(cfg))
+    writer: ReportWriter | None = None
+    if cfg.report:
+        try:
+            from pipspose.viz.report import write_report
+        except ImportError as err:  # the report needs the optional plotting stack
+            log.warning("report skipped: %s", err)
+        else:
+            writer = write_report
+    _print_summary(run_demo(cfg, writer))
     return 0

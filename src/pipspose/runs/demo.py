@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import logging
 import platform
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,9 @@ from pipspose.utils.time_ledger import TimeLedger
 __all__ = ["BASELINE", "HEADLINE_KEYS", "TIMES_FILE", "DemoConfig", "run_demo"]
 
 log = logging.getLogger(__name__)
+
+#: ``write_report(run, html_path, data=..., frames=...) -> Path``.
+ReportWriter = Callable[..., Path]
 
 BASELINE = "dense"
 """Strategy of the baseline student the demo trains beside PIPS-S."""
@@ -70,16 +74,20 @@ def _stale(json_path: Path, ckpt: Path) -> bool:
     return not json_path.is_file() or json_path.stat().st_mtime < ckpt.stat().st_mtime
 
 
-def run_demo(cfg: DemoConfig) -> dict[str, Any]:
+def run_demo(cfg: DemoConfig, write_report: ReportWriter | None = None) -> dict[str, Any]:
     """Run (or finish) the demo; returns the summary written to ``demo_summary.json``
     (its ``wall_s`` summed over every call on ``cfg.out``, interrupted ones included:
-    ``calls`` counts them; the per-call times are in ``demo_times.json``)."""
+    ``calls`` counts them; the per-call times are in ``demo_times.json``).
+
+    ``write_report(run, html_path, data=, frames=)`` writes the report when
+    ``cfg.report`` (the command passes :func:`pipspose.viz.report.write_report`, which
+    needs the optional plotting stack; ``None`` skips the step)."""
     out = cfg.out
     out.mkdir(parents=True, exist_ok=True)
     data, run = out / "data", out / "run"
     clock = TimeLedger(out / TIMES_FILE)
     try:
-        rcfg, summaries, report_path = _demo_steps(cfg, data, run, clock)
+        rcfg, summaries, report_path = _demo_steps(cfg, data, run, clock, write_report)
     except BaseException:
         clock.close(interrupted=True)  # an interrupted call's time counts too
         raise
@@ -102,7 +110,7 @@ def run_demo(cfg: DemoConfig) -> dict[str, Any]:
 
 
 def _demo_steps(
-    cfg: DemoConfig, data: Path, run: Path, clock: TimeLedger
+    cfg: DemoConfig, data: Path, run: Path, clock: TimeLedger, write_report: ReportWriter | None
 ) -> tuple[Any, dict[str, dict[str, Any]], Path | None]:
     """The five steps of the demo, each timed by ``clock``."""
     from pipspose.data.synthetic.generate import generate_dataset
@@ -135,17 +143,12 @@ def _demo_steps(
             summaries[name] = json.loads(js.read_text())
 
     report_path = None
-    if cfg.report:
+    if cfg.report and write_report is not None:
         _say("5/5 report")
         with clock.step("report"):
-            try:
-                from pipspose.viz.report import write_report
-            except ImportError as err:  # the report needs the optional plotting stack
-                log.warning("report skipped: %s", err)
-            else:
-                report_path = write_report(
-                    run, cfg.out / "report" / "index.html", data=data, frames=cfg.frames
-                )
+            report_path = write_report(
+                run, cfg.out / "report" / "index.html", data=data, frames=cfg.frames
+            )
     return rcfg, summaries, report_path
 
 

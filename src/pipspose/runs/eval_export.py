@@ -14,7 +14,13 @@ from typing import Any
 
 import numpy as np
 
+from pipspose.data import bop_io
+from pipspose.data.bop import BopDataset
+from pipspose.data.layout import no_bop_scenes
 from pipspose.errors import DataFormatError, InputError
+from pipspose.evaluation.bop_results import BopEstimate, write_bop_results
+from pipspose.evaluation.nocs_results import write_results_json
+from pipspose.geometry.symmetry import NOCS_CLASS_IDS, NOCS_MUG_ID
 from pipspose.pose.estimator import PoseEstimator
 from pipspose.pretrained import default_field
 from pipspose.runs.evaluate import (
@@ -35,7 +41,6 @@ log = logging.getLogger(__name__)
 def nocs_records(results: Sequence[ObjectResult]) -> list[dict[str, Any]]:
     """NOCS per-image result records (``pipspose.evaluation.nocs_results`` keys), one per
     frame, ground truth = the estimated categories' objects of that frame."""
-    from pipspose.geometry.symmetry import NOCS_CLASS_IDS, NOCS_MUG_ID
 
     frames: dict[str, list[ObjectResult]] = {}
     for r in results:
@@ -65,7 +70,6 @@ def nocs_records(results: Sequence[ObjectResult]) -> list[dict[str, Any]]:
 def predict_nocs(args: argparse.Namespace) -> Path:
     """Estimate the run on NOCS-layout data and write the NOCS results JSON; returns its
     path (``--results-out``, default ``RUN/eval/nocs_results.json``)."""
-    from pipspose.evaluation.nocs_results import write_results_json
 
     if args.run is None or args.data is None:
         raise InputError("--run and --data go together: pipspose eval nocs --run RUN --data DIR")
@@ -89,7 +93,6 @@ def predict_nocs(args: argparse.Namespace) -> Path:
 def bop_estimates(results: Sequence[ObjectResult], models_info: dict[int, Any]) -> list[Any]:
     """BOP19 estimates (model frame, mm) of instance-level results; ``time`` is the
     image's total estimation time, as the BOP format asks."""
-    from pipspose.evaluation.bop_results import BopEstimate
 
     per_image: dict[tuple[int, int], float] = {}
     keyed = []
@@ -115,16 +118,11 @@ def bop_estimates(results: Sequence[ObjectResult], models_info: dict[int, Any]) 
 def predict_bop(args: argparse.Namespace) -> Path:
     """Estimate an instance-level run on a BOP dataset and write the BOP19 CSV; returns
     its path (``--results-out``, default ``RUN/eval/bop_results.csv``)."""
-    from pipspose.data import bop_io
-    from pipspose.data.bop import BopDataset
-    from pipspose.evaluation.bop_results import write_bop_results
 
     if args.run is None or args.data is None:
         raise InputError("--run and --data go together: pipspose eval bop --run RUN --data DIR")
     run, data = Path(args.run), Path(args.data)
     if not (data / args.split).is_dir() or not bop_io.list_scene_ids(data, args.split):
-        from pipspose.data.layout import no_bop_scenes
-
         raise no_bop_scenes(data, args.split, hint="score it with `pipspose eval nocs --run`")
     args.student = args.student or default_field(run)
     info = bop_io.read_models_info(bop_io.models_info_path(data, "models"))

@@ -35,6 +35,8 @@ import torch
 from tqdm import tqdm
 
 from pipspose.configs.synth_presets import TEST_SPLITS
+from pipspose.data.layout import folder_contents, has_bop_scenes
+from pipspose.data.nocs import NocsDataset
 from pipspose.data.types import Sample
 from pipspose.errors import DataFormatError, DegenerateInputError, InputError
 from pipspose.evaluation.pose_errors import rotation_errors_deg, translation_errors_cm
@@ -300,7 +302,6 @@ def synth_samples(
     """``(split, sample)`` of every object of ``DATA/CAMERA/<split>`` (the synthetic NOCS
     layout, CAMERA encoding), or of ``DATA/<split>`` for a real NOCS split such as
     ``Real/test`` (REAL encoding)."""
-    from pipspose.data.nocs import NocsDataset
 
     for split in splits:
         folder, kind = data / "CAMERA" / split, "camera"
@@ -321,8 +322,6 @@ def _default_splits(data: Path, splits: Sequence[str] | None) -> list[str]:
         return list(splits)
     found = [s for s in TEST_SPLITS if (data / "CAMERA" / s).is_dir()]
     if not found:
-        from pipspose.data.layout import folder_contents, has_bop_scenes
-
         bop = " \N{EM DASH} a BOP layout? score it with `pipspose eval bop`"
         raise DataFormatError(
             data,

@@ -32,6 +32,7 @@ from pipspose.errors import DataFormatError, InputError, PipsposeError
 from pipspose.runs.run_folder import check_run_config
 from pipspose.runs.train_inputs import build_pips_cache, scaled_field, validation_sets
 from pipspose.runs.train_summary import append_summary, training_env
+from pipspose.training.checkpoint import load_checkpoint
 from pipspose.training.data import TrainingSet, load_training_set
 from pipspose.training.distributed import (
     DistInfo,
@@ -40,13 +41,17 @@ from pipspose.training.distributed import (
     share_outcome,
     shutdown,
 )
+from pipspose.training.pseudo_gt import compute_pseudo_gt, load_pseudo_gt, save_pseudo_gt
+from pipspose.training.sampler_stage import SamplerStage
 from pipspose.training.stages import (
     PIPS_STRATEGIES,
     PipsQueryCache,
     StudentStage,
     TeacherStage,
+    load_field,
     sampler_folder,
 )
+from pipspose.training.trainer import TrainerConfig, train
 from pipspose.utils.atomic import atomic_write_bytes, atomic_write_json
 
 __all__ = [
@@ -116,7 +121,6 @@ def student_stage_name(cfg: RunConfig) -> str:
 
 def _finished(ckpt: Path, max_steps: int) -> int | None:
     """The step of a checkpoint if it reached ``max_steps``, else None."""
-    from pipspose.training.checkpoint import load_checkpoint
 
     if not ckpt.is_file():
         return None
@@ -126,7 +130,6 @@ def _finished(ckpt: Path, max_steps: int) -> int | None:
 
 def _saved_step(ckpt: Path) -> int | None:
     """The step of the checkpoint at ``ckpt``, or None when there is none (readable)."""
-    from pipspose.training.checkpoint import load_checkpoint
 
     try:
         return load_checkpoint(ckpt).step if ckpt.is_file() else None
@@ -175,7 +178,6 @@ def _finished_stage(folder: Path, stage: Any, max_steps: int) -> Any:
     """The checkpoint of a stage that already reached ``max_steps`` with this stage's
     config (None when it has to run). A checkpoint of another config or a corrupt one
     raises :class:`DataFormatError` naming it, exactly as a resume would."""
-    from pipspose.training.checkpoint import load_checkpoint
 
     path = folder / stage.name / "checkpoint.pt"
     if not path.is_file():
@@ -199,8 +201,6 @@ def _train_category(
 ) -> None:
     """Train ``what`` for one category; every row (load, each stage, pseudo GT, PIPS
     cache) goes to ``record`` as soon as that step is done."""
-    from pipspose.training.sampler_stage import SamplerStage
-    from pipspose.training.trainer import TrainerConfig, train
 
     device = info.device
     progress = progress and info.is_main
@@ -389,8 +389,6 @@ def _pseudo_gt(
     Without a teacher an existing artifact is used as it is (it can be shipped as a
     dataset artifact); without both, the error names the artifact and the commands
     that make it."""
-    from pipspose.training.pseudo_gt import compute_pseudo_gt, load_pseudo_gt, save_pseudo_gt
-    from pipspose.training.stages import load_field
 
     pgt_path = cat_dir / "pseudo_gt.pt"
     teacher_ckpt = cat_dir / "teacher" / "checkpoint.pt"

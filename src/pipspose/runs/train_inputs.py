@@ -16,7 +16,9 @@ import torch
 from pipspose.configs.field_presets import FieldConfig
 from pipspose.configs.run_presets import RunConfig
 from pipspose.errors import DataFormatError
+from pipspose.models.sampler import select_points
 from pipspose.training.data import TrainingSet, load_training_set
+from pipspose.training.sampler_stage import load_sampler
 from pipspose.training.stages import PipsQueryCache
 
 log = logging.getLogger("pipspose.runs.train")  # the messages users know
@@ -69,8 +71,6 @@ def build_pips_cache(
     """Run the trained sampler once on every training object and cache its points
     (``pips_c``: P_C; ``pips_s``/``pips_s_no_c``: P_S, falling back to P_C with fewer
     than 3, as at inference)."""
-    from pipspose.models.sampler import select_points
-    from pipspose.training.sampler_stage import load_sampler
 
     if not sampler_ckpt.is_file():
         raise DataFormatError(
