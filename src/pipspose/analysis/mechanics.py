@@ -26,9 +26,14 @@ from typing import Any
 
 import torch
 
+from pipspose.configs.run_presets import RunConfig
 from pipspose.configs.synth_presets import TEST_SPLITS
 from pipspose.errors import DataFormatError, InputError
+from pipspose.training.data import load_training_set, nocs_split_folder
+from pipspose.training.pseudo_gt import compute_pseudo_gt, load_pseudo_gt
+from pipspose.training.sampler_stage import load_sampler
 from pipspose.training.selection import random_subset_masks, selection_records, subset_stability
+from pipspose.training.stages import load_field
 
 __all__ = [
     "MechanicsConfig",
@@ -126,10 +131,6 @@ def run_mechanics(
         "categories": {cat: {"pseudo_gt": {...}, "splits": {"train": {...}, <test
         split>: {...}, "test": {...} (all test objects)}}}}``.
     """
-    from pipspose.configs.run_presets import RunConfig
-    from pipspose.training.data import load_training_set, nocs_split_folder
-    from pipspose.training.pseudo_gt import compute_pseudo_gt, load_pseudo_gt
-    from pipspose.training.stages import load_field
 
     cfg = cfg or MechanicsConfig()
     run = Path(run)
@@ -156,8 +157,6 @@ def run_mechanics(
     }
     gen = torch.Generator().manual_seed(cfg.seed)
     for cat in cats:
-        from pipspose.training.sampler_stage import load_sampler
-
         cdir = run / cat
         pgt = load_pseudo_gt(cdir / "pseudo_gt.pt")
         sampler = load_sampler(cdir / "sampler" / "checkpoint.pt")

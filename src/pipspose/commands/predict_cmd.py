@@ -13,11 +13,8 @@ row to a BOP19 CSV.
 from __future__ import annotations
 
 import argparse
-import io
 import logging
 from pathlib import Path
-
-import numpy as np
 
 from pipspose.errors import InputError
 from pipspose.pose.frame_files import FrameFiles, match_frames
@@ -135,39 +132,16 @@ def _check_args(args: argparse.Namespace, frames: list[FrameFiles]) -> None:
             )
 
 
-def _save_png(path: Path, image: np.ndarray) -> None:
-    from PIL import Image
-
-    from pipspose.utils.atomic import atomic_write_bytes
-
-    buf = io.BytesIO()
-    Image.fromarray(image).save(buf, format="PNG")
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def _summary(pred, json_path: Path) -> str:
-    t = ", ".join(f"{v:+.3f}" for v in pred.t)
-    size = " x ".join(f"{v:.3f}" for v in pred.size)
-    rstd, tstd = float(np.max(pred.rot_std_deg)), float(np.max(pred.trans_std_m)) * 100
-    cal = "calibrated" if pred.cov_calibrated else "raw"
-    return (
-        f"{pred.name}: {pred.category} t=({t}) m size {size} m, std <= {rstd:.1f} deg / "
-        f"{tstd:.1f} cm ({cal}), PIPS-S {pred.num_pips_s}/{pred.num_pips_c} ({pred.query_source}), "
-        f"{pred.timings['total'] * 1000:.0f} ms -> {json_path}"
-    )
-
-
 def run_predict(args: argparse.Namespace) -> int:
     """The command: validate everything, then estimate and write each frame.
 
     Subsampling and RANSAC are seeded per frame with ``--seed`` (the estimator's
     ``config.seed``, generators on the estimator's device), so a frame's result does not
     depend on the other frames."""
-    from pipspose.pose.api import predict_frame, run_min_points
     from pipspose.pose.estimator import PoseEstimator
-    from pipspose.pose.inputs import check_valid_points, load_frame, read_camera
+    from pipspose.pose.inputs import read_camera
+    from pipspose.runs.predict import BopTarget, FrameInputs, predict_frames
     from pipspose.runs.run_folder import resolve_category
-    from pipspose.utils.atomic import atomic_write_json
 
     frames = match_frames(args.rgb, args.depth, args.mask)
     _check_args(args, frames)
@@ -183,38 +157,15 @@ def run_predict(args: argparse.Namespace) -> int:
     est = PoseEstimator.from_run(
         args.run, category=category, device=args.device, student=args.student, seed=args.seed
     )
-    need = run_min_points(est)
-    for f in frames:  # validate every frame before computing any
-        frame = load_frame(
-            f.rgb, f.depth, f.mask, args.camera, args.depth_scale, args.instance, f.name,
-            depth_encoding=args.depth_encoding, cli=True,
-        )  # fmt: skip
-        check_valid_points(frame, need)
     if len(frames) > 1:
-        log.info("%d frames validated; estimating", len(frames))
-    rows = []
-    for f in frames:
-        pred = predict_frame(
-            est, f.rgb, f.depth, f.mask, args.camera, args.depth_scale, args.instance, name=f.name,
-            category=category, depth_encoding=args.depth_encoding, cli=True,
-        )  # fmt: skip
-        record = pred.to_dict()
-        record["inputs"] = {
-            "rgb": str(f.rgb), "depth": str(f.depth), "mask": str(f.mask),
-            "camera": str(args.camera), "instance": args.instance,
-            "depth_scale": args.depth_scale, "depth_encoding": args.depth_encoding,
-            "run": str(args.run), "student": args.student,
-        }  # fmt: skip
-        json_path = args.out / f"{f.name}.json"
-        atomic_write_json(json_path, record)
-        _save_png(args.out / f"{f.name}_overlay.png", pred.overlay())
-        print(_summary(pred, json_path), flush=True)
-        if args.bop_csv is not None:
-            im_id = args.im_id if args.im_id is not None else int(f.name)
-            rows.append(pred.bop_estimate(args.scene_id, im_id, args.obj_id))
+        log.info("%d frames; validating all before estimating", len(frames))
+    bop = None
     if args.bop_csv is not None:
-        from pipspose.evaluation.bop_results import write_bop_results
-
-        write_bop_results(args.bop_csv, rows)
-        print(f"BOP19 rows ({len(rows)}, NOCS canonical frame, mm) -> {args.bop_csv}")
+        bop = BopTarget(args.bop_csv, args.scene_id, args.obj_id, args.im_id)
+    inputs = FrameInputs(args.camera, args.depth_scale, args.instance, args.depth_encoding)
+    provenance = {"run": str(args.run), "student": args.student}
+    predict_frames(
+        est, frames, inputs, category, args.out, provenance, bop,
+        report=lambda line: print(line, flush=True), cli=True,
+    )  # fmt: skip
     return 0

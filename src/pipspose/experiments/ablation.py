@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from pipspose.configs.run_presets import run_preset
 from pipspose.experiments import paper_numbers as pn
 from pipspose.experiments.common import (
     ExperimentContext,
@@ -64,8 +65,6 @@ W_O_RGB_SAME = "w/o RGB (= full method: the preset takes no RGB)"
 def rgb_variant(preset: str) -> tuple[str, dict[str, Any]]:
     """The RGB row of the ablation for a run preset: ``"with RGB"`` (colour input) when
     the preset is geometry-only, else ``"w/o RGB"`` (``rgb="none"``)."""
-    from pipspose.configs.run_presets import run_preset
-
     if run_preset(preset).rgb == "none":
         return WITH_RGB, {"rgb": "colour"}
     return "w/o RGB", {"rgb": "none"}

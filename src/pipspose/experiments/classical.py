@@ -39,8 +39,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
+from pipspose.data.nocs import read_nocs_model
+from pipspose.data.sdf import chamfer_distance, sample_surface
 from pipspose.errors import DataFormatError, InputError
+from pipspose.experiments.common import base_config
+from pipspose.geometry.similarity import umeyama_batched
+from pipspose.runs.evaluate import ObjectResult, default_splits, summarize_results, synth_samples
+from pipspose.training.data import load_training_set
 
 __all__ = [
     "ClassicalConfig",
@@ -190,10 +197,6 @@ def ransac_rigid(
     ``w`` (``log(1 - confidence) / log(1 - w^3)`` hypotheses). Deterministic for
     ``rng``'s state. ``[identity]`` if no hypothesis passes the checks.
     """
-    import torch
-
-    from pipspose.geometry.similarity import _umeyama_batched
-
     C = len(src)
     if C < 3:
         return np.eye(4)[None]
@@ -211,7 +214,7 @@ def ransac_rigid(
             ok &= (la >= edge_ratio * lb) & (lb >= edge_ratio * la)
         if not bool(ok.any()):
             continue
-        fit = _umeyama_batched(a[ok], b[ok], torch.ones(int(ok.sum()), 3, dtype=S.dtype), False)
+        fit = umeyama_batched(a[ok], b[ok], torch.ones(int(ok.sum()), 3, dtype=S.dtype), False)
         tf = fit.transform
         ok3 = (tf.apply(a[ok]) - b[ok]).norm(dim=-1).lt(dist).all(-1)
         ok3 &= ~(fit.src_degenerate | fit.cross_degenerate)
@@ -233,7 +236,7 @@ def ransac_rigid(
     for n, (_key, R, t) in enumerate(pool):
         inl = ((S @ R.T) + t - D).norm(dim=-1) < dist
         m = int(inl.sum())
-        ref = _umeyama_batched(S[inl][None], D[inl][None], torch.ones(1, m, dtype=S.dtype), False)
+        ref = umeyama_batched(S[inl][None], D[inl][None], torch.ones(1, m, dtype=S.dtype), False)
         if m >= 3 and not bool(ref.src_degenerate[0] | ref.cross_degenerate[0]):
             R, t = ref.transform.R[0], ref.transform.t[0]
         out[n, :3, :3], out[n, :3, 3] = R.numpy(), t.numpy()
@@ -245,9 +248,6 @@ def category_mean_shape(
 ) -> tuple[np.ndarray, np.ndarray]:
     """The medoid training mesh of a category, as ``(surface points (n, 3), extents
     (3,))`` in canonical units (diagonal 1)."""
-    from pipspose.data.nocs import read_nocs_model
-    from pipspose.data.sdf import chamfer_distance, sample_surface
-
     info = Path(data) / "synth_info.json"
     try:
         synset = json.loads(info.read_text())["classes"][category]["synset"]
@@ -267,8 +267,6 @@ def category_mean_shape(
 def _record(
     sample: Any, split: str, M: np.ndarray, extents: np.ndarray, fitness: float, secs: float
 ) -> Any:
-    from pipspose.runs.evaluate import ObjectResult
-
     return ObjectResult(sample, split, M, np.asarray(extents, np.float64), np.eye(6), 0, 0,
                         "classical", float(fitness), (0.0, 0.0, secs))  # fmt: skip
 
@@ -304,12 +302,6 @@ def evaluate_classical(ctx: Any, data: Path, splits: list[str] | None = None) ->
     """``{"all": summary, "per_split": {...}}`` (``experiments.common.evaluate``'s
     format) of the category-level baseline on the NOCS-layout synthetic test subsets,
     for the context's categories (default: the run preset's)."""
-    import torch
-
-    from pipspose.experiments.common import base_config
-    from pipspose.runs.evaluate import _default_splits, summarize_results, synth_samples
-    from pipspose.training.data import load_training_set
-
     require_open3d()
     cfg = base_config(ctx, data, ctx.seeds[0])
     cats = list(ctx.categories or cfg.categories)
@@ -320,7 +312,7 @@ def evaluate_classical(ctx: Any, data: Path, splits: list[str] | None = None) ->
                                      torch.Generator().manual_seed(0)).diagonal  # fmt: skip
     ccfg = ClassicalConfig(seed=ctx.seeds[0])
     results = []
-    for split, s in synth_samples(Path(data), _default_splits(Path(data), splits), cfg.n_points):
+    for split, s in synth_samples(Path(data), default_splits(Path(data), splits), cfg.n_points):
         if s.category not in shapes:
             continue
         pts, ext = shapes[s.category]

@@ -34,6 +34,8 @@ import numpy as np
 
 from pipspose.configs.field_presets import FieldConfig
 from pipspose.configs.run_presets import RunConfig, run_preset
+from pipspose.data.synthetic.generate import generate_dataset
+from pipspose.data.synthetic.presets import PRESETS
 from pipspose.errors import DataFormatError, InputError
 from pipspose.experiments.context import SYNTH_PRESET, ExperimentContext
 from pipspose.experiments.eval_cache import cached_summary, student_eval_key
@@ -50,6 +52,10 @@ from pipspose.experiments.report import (
     write_tables,
 )
 from pipspose.models.sampler import SamplerConfig
+from pipspose.pose.estimator import PoseEstimator
+from pipspose.runs import evaluate as run_eval
+from pipspose.runs import train as run_train
+from pipspose.runs.run_folder import check_run_config
 from pipspose.utils.atomic import atomic_write_json
 
 __all__ = [
@@ -116,9 +122,6 @@ def default_work_dir(preset: str) -> Path:
 def ensure_data(ctx: ExperimentContext, fmt: str = "nocs", seed: int = 0) -> Path:
     """The synthetic benchmark of the context's preset in ``work/data/<fmt>_s<seed>``,
     generated (or finished) if needed; returns its root."""
-    from pipspose.data.synthetic.generate import generate_dataset
-    from pipspose.data.synthetic.presets import PRESETS
-
     out = ctx.work_dir / "data" / f"{fmt}_s{seed}"
     preset = PRESETS[SYNTH_PRESET[ctx.preset]]
     if ctx.test_frames is not None:
@@ -204,8 +207,6 @@ def _retire_if_stale(run_dir: Path, cfg: RunConfig) -> None:
     """Move a run folder made with another config (the code's presets changed since)
     aside to ``<name>.stale-<k>`` so training starts afresh; nothing is deleted. Step
     counts and student switches may differ (``run_training`` resumes across those)."""
-    from pipspose.runs.run_folder import check_run_config
-
     try:
         check_run_config(run_dir, cfg)
     except DataFormatError as err:
@@ -238,8 +239,6 @@ def train_variant(
         ``(run_dir, student_stage_name, wall_s)``: ``wall_s`` is the recorded training
         time of the student stage (summed over resumed calls), not this call's time.
     """
-    from pipspose.runs.train import run_training, student_stage_name
-
     fmt = str(run_overrides.pop("fmt", "nocs"))
     base = base_config(ctx, data, seed, fmt)
     cfg = _apply_overrides(base, run_overrides)
@@ -255,7 +254,7 @@ def train_variant(
         if share_teacher:
             _retire_if_stale(base_dir, base)
             for what in ("teacher", "sampler") if share_sampler else ("teacher",):
-                run_training(base, what, base_dir, ctx.device, ctx.progress)
+                run_train.run_training(base, what, base_dir, ctx.device, ctx.progress)
             names = ["teacher"] + (["sampler", "pseudo_gt.pt"] if share_sampler else [])
             for cat in cfg.categories:
                 (run_dir / cat).mkdir(parents=True, exist_ok=True)
@@ -263,9 +262,9 @@ def train_variant(
                     _link_tree(base_dir / cat / n, run_dir / cat / n)
     log.info("experiment %s: training %s (seed %d) into %s", ctx.name, label, seed, run_dir)
     _retire_if_stale(run_dir, cfg)
-    run_training(cfg, "all", run_dir, ctx.device, ctx.progress)
+    run_train.run_training(cfg, "all", run_dir, ctx.device, ctx.progress)
     ctx.runs.add(run_dir)
-    name = student_stage_name(cfg)
+    name = run_train.student_stage_name(cfg)
     return run_dir, name, stage_wall_s(run_dir, name)
 
 
@@ -333,8 +332,6 @@ def _trained_categories(run: Path, student: str) -> list[str]:
 def _load_estimator(
     run: Path, category: str, student: str, device: str, overrides: dict[str, Any]
 ) -> Any:
-    from pipspose.pose.estimator import PoseEstimator
-
     return PoseEstimator.from_run(
         run, category=category, device=device, student=student, **overrides
     )
@@ -353,14 +350,15 @@ def estimate(
     student ``student_name`` of ``run``; a list of ``eval_run.ObjectResult``.
     ``overrides`` are :class:`~pipspose.pose.estimator.EstimatorConfig` fields
     (``query_noise``, ``query_dropout``, ``ransac_iters`` ...)."""
-    from pipspose.runs.evaluate import _default_splits, estimate_samples, synth_samples
-
     run, data = Path(run), Path(data)
     ests = {c: _load_estimator(run, c, student_name, ctx.device, dict(overrides or {})) for c in
             _trained_categories(run, student_name)}  # fmt: skip
     n = next(iter(ests.values())).config.n_points
-    results, _ = estimate_samples(
-        ests, synth_samples(data, _default_splits(data, splits), n, seed), 8, ctx.device
+    results, _ = run_eval.estimate_samples(
+        ests,
+        run_eval.synth_samples(data, run_eval.default_splits(data, splits), n, seed),
+        8,
+        ctx.device,
     )
     return results
 
@@ -378,8 +376,6 @@ def evaluate(
     in ``RUN/eval/exp_<student>[_<hash of overrides>].json`` under
     :func:`~pipspose.experiments.eval_cache.student_eval_key` (data, splits, overrides,
     checkpoint mtimes, estimation code)."""
-    from pipspose.runs.evaluate import summarize_results
-
     run, data = Path(run), Path(data)
     cats = _trained_categories(run, student_name)
     ovr = dict(sorted((overrides or {}).items()))
@@ -397,8 +393,10 @@ def evaluate(
     results = estimate(ctx, run, data, student_name, splits, overrides=overrides)
     names = sorted({r.split for r in results})
     out = {
-        "all": summarize_results(results),
-        "per_split": {sp: summarize_results([r for r in results if r.split == sp]) for sp in names},
+        "all": run_eval.summarize_results(results),
+        "per_split": {
+            sp: run_eval.summarize_results([r for r in results if r.split == sp]) for sp in names
+        },
     }
     out = json.loads(json.dumps(out, default=float, allow_nan=True))
     atomic_write_json(cache, {"key": key, "summary": out})

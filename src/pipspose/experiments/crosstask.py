@@ -27,6 +27,13 @@ from typing import Any
 import numpy as np
 import torch
 
+from pipspose.data.sdf import (
+    chamfer_distance,
+    marching_cubes_mesh,
+    mesh_for_nocs_source,
+    sample_surface,
+)
+from pipspose.errors import DegenerateInputError
 from pipspose.experiments.common import (
     ExperimentContext,
     ExperimentResult,
@@ -39,7 +46,11 @@ from pipspose.experiments.common import (
     train_variant,
     write_tables,
 )
+from pipspose.experiments.instance import default_objects, instance_dataset, score_run
+from pipspose.runs.evaluate import synth_samples
 from pipspose.runs.sdf import train_sdf_fields
+from pipspose.runs.train import run_training
+from pipspose.training.stages import load_field
 
 __all__ = ["MC_RES", "read_curve", "reconstruct", "run"]
 
@@ -74,7 +85,6 @@ def reconstruct(
     ``2 x diagonal`` centred at the cloud mean, iso-surface at ``level`` (canonical
     units; default half a grid step, ``1 / (res - 1)``, so parts thinner than the grid
     step, like a laptop lid, still cross the level; the same for every method)."""
-    from pipspose.data.sdf import marching_cubes_mesh
 
     c = points.mean(0)
     x = np.linspace(-diagonal, diagonal, res)
@@ -94,10 +104,6 @@ def reconstruct(
 def _recon_eval(ctx: ExperimentContext, data: Path, cat: str, folders: dict[str, Path],
                 diagonal: float, n_points: int) -> dict[str, Any]:  # fmt: skip
     """Chamfer (mm) of each strategy's reconstructions of the first test objects."""
-    from pipspose.data.sdf import chamfer_distance, mesh_for_nocs_source, sample_surface
-    from pipspose.errors import DegenerateInputError
-    from pipspose.runs.evaluate import synth_samples
-    from pipspose.training.stages import load_field
 
     samples = [s for _, s in synth_samples(data, ["test_holdout_pose"], n_points)
                if s.category == cat][:N_RECON]  # fmt: skip
@@ -171,8 +177,6 @@ def _plot_curves(
 
 def _sampler_reuse(ctx: ExperimentContext, seed: int) -> dict[str, float]:
     """AR of PIPS_INS and PIPS_CAT (module docstring, part b)."""
-    from pipspose.experiments.instance import default_objects, instance_dataset, score_run
-    from pipspose.runs.train import run_training
 
     data = instance_dataset(ctx, 0)
     objs = default_objects(ctx, data)
@@ -202,7 +206,6 @@ def _sampler_reuse(ctx: ExperimentContext, seed: int) -> dict[str, float]:
 
 def run(ctx: ExperimentContext) -> ExperimentResult:
     """``pipspose experiment crosstask``."""
-    from pipspose.runs.train import run_training
 
     data = ensure_data(ctx)
     rec: dict[str, dict[str, list[float]]] = {s: {} for s in SDF_STRATEGIES}

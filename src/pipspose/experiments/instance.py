@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import shutil
 from collections import Counter
@@ -27,7 +28,13 @@ from typing import Any
 
 import numpy as np
 
+from pipspose.data import bop_io
+from pipspose.data.bop import BopDataset
+from pipspose.data.sdf import sample_surface
 from pipspose.errors import DataFormatError
+from pipspose.evaluation.bop_ar import evaluate_bop19
+from pipspose.evaluation.bop_results import average_time_per_image, read_bop_results
+from pipspose.experiments.classical import ClassicalConfig, estimate_classical
 from pipspose.experiments.common import (
     ExperimentContext,
     ExperimentResult,
@@ -37,6 +44,7 @@ from pipspose.experiments.common import (
     train_variant,
     write_tables,
 )
+from pipspose.runs.eval_export import bop_estimates, predict_bop
 from pipspose.utils.atomic import atomic_write_json, atomic_write_text
 
 __all__ = ["PAPER_LMO", "default_objects", "instance_dataset", "run", "score_run"]
@@ -85,7 +93,6 @@ def _held_out(scene_gt: dict[str, list[dict[str, Any]]]) -> set[int]:
 def targets_for(data: Path, objects: list[str], out: Path) -> Path:
     """The test targets of ``objects`` only (the recall's denominator must not count
     objects that were not trained), written to ``out``."""
-    from pipspose.data import bop_io
 
     ids = {int(o.removeprefix("obj_")) for o in objects}
     tg = [t for t in bop_io.read_targets(data / "test_targets_bop19.json") if t.obj_id in ids]
@@ -98,7 +105,6 @@ def targets_for(data: Path, objects: list[str], out: Path) -> Path:
 
 def instance_dataset(ctx: ExperimentContext, seed: int = 0) -> Path:
     """The derived instance-level BOP set (module docstring), made once."""
-    from pipspose.data import bop_io
 
     src = ensure_data(ctx, fmt="bop", seed=seed)
     out = ctx.work_dir / "data" / f"bop_instance_s{seed}"
@@ -169,9 +175,6 @@ def score_run(
 ) -> dict[str, Any]:
     """BOP19 scores (``BopScores.to_dict``) of the run's per-object students on the
     derived test split, with the estimation time per image."""
-    from pipspose.evaluation.bop_ar import evaluate_bop19
-    from pipspose.evaluation.bop_results import average_time_per_image, read_bop_results
-    from pipspose.runs.eval_export import predict_bop
 
     csv = run / "eval" / f"exp_instance_{student}.csv"
     args = argparse.Namespace(
@@ -189,10 +192,6 @@ def score_run(
 
 def classical_scores(ctx: ExperimentContext, data: Path, objects: list[str]) -> dict[str, Any]:
     """BOP19 scores of the classical baseline with each object's true CAD model."""
-    from pipspose.data import bop_io
-    from pipspose.data.bop import BopDataset
-    from pipspose.data.sdf import sample_surface
-    from pipspose.experiments.classical import ClassicalConfig, estimate_classical
 
     info = bop_io.read_models_info(bop_io.models_info_path(data, "models"))
     ids = {int(o[4:]) for o in objects}
@@ -222,10 +221,6 @@ def score_records(
 ) -> dict[str, Any]:
     """BOP19 scores of instance-level ``eval_run.ObjectResult`` records (the learned
     estimator's record format) on the derived test split, targets of ``objects`` only."""
-    from pipspose.data import bop_io
-    from pipspose.evaluation.bop_ar import evaluate_bop19
-    from pipspose.evaluation.bop_results import average_time_per_image
-    from pipspose.runs.eval_export import bop_estimates
 
     info = bop_io.read_models_info(bop_io.models_info_path(data, "models"))
     ests = bop_estimates(results, info)
@@ -237,7 +232,6 @@ def score_records(
 
 def run(ctx: ExperimentContext) -> ExperimentResult:
     """``pipspose experiment instance``."""
-    import math
 
     data = instance_dataset(ctx, 0)
     objects = default_objects(ctx, data)

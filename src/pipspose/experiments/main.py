@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from pipspose.errors import PipsposeError
+from pipspose.evaluation.nocs_map import HEADLINE_KEYS, compute_nocs_map
 from pipspose.experiments import paper_numbers as pn
 from pipspose.experiments.common import (
     ExperimentContext,
@@ -34,6 +35,7 @@ from pipspose.experiments.common import (
     train_variant,
     write_tables,
 )
+from pipspose.runs.eval_export import nocs_records
 
 __all__ = ["FULL", "MAIN_VARIANTS", "METRICS", "run", "run_nocs_map"]
 
@@ -143,8 +145,6 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
 
 def run_nocs_map(ctx: ExperimentContext) -> ExperimentResult:
     """``pipspose experiment nocs_map``."""
-    from pipspose.evaluation.nocs_map import HEADLINE_KEYS, compute_nocs_map
-    from pipspose.runs.eval_export import nocs_records
 
     data = ensure_data(ctx, fmt="nocs")
     per_seed: dict[tuple[str, str], dict[str, list[float]]] = {}

@@ -39,6 +39,14 @@ from pipspose.experiments.common import (
     write_tables,
 )
 from pipspose.experiments.eval_cache import cached_summary, student_eval_key
+from pipspose.pose.estimator import PoseEstimator
+from pipspose.runs.evaluate import (
+    default_splits,
+    estimate_samples,
+    find_categories,
+    summarize_results,
+    synth_samples,
+)
 from pipspose.utils.atomic import atomic_write_json
 
 __all__ = ["DROPOUTS", "NOISES_CM", "run", "evaluate_perturbed", "robust_within"]
@@ -70,15 +78,6 @@ def evaluate_perturbed(
     """Summary (``eval_run.summarize_results``) of the run's student with test-time
     perturbed PIPS points; cached in ``RUN/eval/exp_perturb_<noise>_<dropout>.json``
     under :func:`~pipspose.experiments.eval_cache.student_eval_key`."""
-    from pipspose.pose.estimator import PoseEstimator
-    from pipspose.runs.evaluate import (
-        _default_splits,
-        estimate_samples,
-        find_categories,
-        summarize_results,
-        synth_samples,
-    )
-
     run, data = Path(run), Path(data)
     cats = find_categories(run, student)
     key = student_eval_key(run, data, student, cats, noise_cm=noise_cm, dropout=dropout)
@@ -95,7 +94,7 @@ def evaluate_perturbed(
             query_dropout=dropout,
         )  # fmt: skip
     n = next(iter(ests.values())).config.n_points
-    results, _ = estimate_samples(ests, synth_samples(data, _default_splits(data, None), n), 8,
+    results, _ = estimate_samples(ests, synth_samples(data, default_splits(data, None), n), 8,
                                   ctx.device)  # fmt: skip
     summ = json.loads(json.dumps(summarize_results(results), default=float))
     atomic_write_json(cache, {"key": key, "summary": summ})
@@ -104,9 +103,6 @@ def evaluate_perturbed(
 
 def _category_diagonal(run: Path) -> float:
     """Mean over the run's categories of the sampler's grid diagonal (metres)."""
-    from pipspose.pose.estimator import PoseEstimator
-    from pipspose.runs.run_folder import find_categories
-
     scales = [PoseEstimator.from_run(run, category=c).config.object_scale
               for c in find_categories(run)]  # fmt: skip
     return float(sum(scales) / len(scales))

@@ -29,6 +29,8 @@ from pipspose.experiments.common import (
     seed_mean,
     write_tables,
 )
+from pipspose.experiments.main import FULL, MAIN_VARIANTS
+from pipspose.experiments.perturbation import run as run_pert
 
 __all__ = ["SUBSETS", "run", "run_perturbation", "strongest_baseline"]
 
@@ -94,7 +96,6 @@ def _plot(ctx: ExperimentContext, rows: list[dict[str, Any]], labels: list[str])
 
 def run(ctx: ExperimentContext) -> ExperimentResult:
     """``pipspose experiment robustness``."""
-    from pipspose.experiments.main import FULL, MAIN_VARIANTS
 
     data = ensure_data(ctx)
     res = run_variants(ctx, data, MAIN_VARIANTS)
@@ -139,6 +140,5 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
 
 def run_perturbation(ctx: ExperimentContext) -> ExperimentResult:
     """``pipspose experiment perturbation`` (see :mod:`pipspose.experiments.perturbation`)."""
-    from pipspose.experiments.perturbation import run as run_pert
 
     return run_pert(ctx)

@@ -17,8 +17,8 @@ from pipspose.errors import DegenerateInputError, InputError
 from pipspose.geometry.similarity import (
     SimilarityTransform,
     _check_pairs,
-    _umeyama_batched,
     umeyama,
+    umeyama_batched,
 )
 
 __all__ = ["RansacResult", "ransac_similarity"]
@@ -126,7 +126,7 @@ def ransac_similarity(
     idx = torch.multinomial(probs, 3, replacement=False, generator=generator)  # (iters, 3)
     idx = idx.to(src.device)
     ones = torch.ones(iters, 3, dtype=src.dtype, device=src.device)
-    fit = _umeyama_batched(src[idx], dst[idx], ones, with_scale)
+    fit = umeyama_batched(src[idx], dst[idx], ones, with_scale)
     valid = ~(fit.src_degenerate | fit.cross_degenerate)
     if with_scale:
         valid &= fit.transform.s > 0

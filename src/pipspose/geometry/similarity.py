@@ -32,6 +32,7 @@ __all__ = [
     "degeneracy_tolerance",
     "similarity_from_matrix",
     "umeyama",
+    "umeyama_batched",
 ]
 
 
@@ -183,12 +184,12 @@ class _Fit(NamedTuple):
     spread_ratio: torch.Tensor  # (*) lambda_2 / lambda_1 of the src covariance
 
 
-def _umeyama_batched(
+def umeyama_batched(
     src: torch.Tensor, dst: torch.Tensor, w: torch.Tensor, with_scale: bool
 ) -> _Fit:
     """Closed-form fit with degeneracy flags instead of errors (RANSAC needs both).
 
-    ``w`` is ``(*, N)``, non-negative with a positive sum along the last axis.
+    ``src``, ``dst``: ``(*, N, 3)``; ``w`` is ``(*, N)``, non-negative with a positive sum along the last axis.
     """
     w = w / w.sum(-1, keepdim=True)
     mu_s = (w[..., None] * src).sum(-2)
@@ -265,7 +266,7 @@ def umeyama(
             f"weights: a similarity fit needs >= 3 points with positive weight, problem "
             f"{idx} has {int(npos[idx])}"
         )
-    fit = _umeyama_batched(src, dst, w, with_scale)
+    fit = umeyama_batched(src, dst, w, with_scale)
     if bool(fit.src_degenerate.any()):
         idx = tuple(torch.nonzero(fit.src_degenerate)[0].tolist())
         raise DegenerateInputError(

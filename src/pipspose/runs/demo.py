@@ -13,7 +13,10 @@ from pathlib import Path
 from typing import Any
 
 from pipspose.configs.run_presets import RUN_PRESETS
+from pipspose.data.synthetic import generate as synth_generate
 from pipspose.errors import InputError
+from pipspose.runs import evaluate as run_eval
+from pipspose.runs import train as run_train
 from pipspose.utils.atomic import atomic_write_json
 from pipspose.utils.time_ledger import TimeLedger
 
@@ -113,23 +116,21 @@ def _demo_steps(
     cfg: DemoConfig, data: Path, run: Path, clock: TimeLedger, write_report: ReportWriter | None
 ) -> tuple[Any, dict[str, dict[str, Any]], Path | None]:
     """The five steps of the demo, each timed by ``clock``."""
-    from pipspose.data.synthetic.generate import generate_dataset
-    from pipspose.runs.evaluate import evaluate_synth
-    from pipspose.runs.train import resolve_config, run_training
-
     _say("1/5 synthetic data (tiny, NOCS layout)")
     with clock.step("data"):
-        generate_dataset(data, "tiny", "nocs", seed=0, workers=cfg.workers, progress=cfg.progress)
+        synth_generate.generate_dataset(
+            data, "tiny", "nocs", seed=0, workers=cfg.workers, progress=cfg.progress
+        )
 
-    rcfg = resolve_config(cfg.preset, data, None, cfg.max_steps)
+    rcfg = run_train.resolve_config(cfg.preset, data, None, cfg.max_steps)
     _say(f"2/5 PIPS training at the {cfg.preset} preset: teacher, pseudo-GT, sampler, student")
     with clock.step("train_pips"):
-        run_training(rcfg, "all", run, cfg.device, progress=cfg.progress)
+        run_train.run_training(rcfg, "all", run, cfg.device, progress=cfg.progress)
 
     _say(f"3/5 baseline: the same field trained on {BASELINE} random queries")
     with clock.step("train_baseline"):
         base_cfg = rcfg.replace(student_strategy=BASELINE)
-        run_training(base_cfg, "student", run, cfg.device, progress=cfg.progress)
+        run_train.run_training(base_cfg, "student", run, cfg.device, progress=cfg.progress)
 
     _say("4/5 evaluation on the test subsets (holdout pose, novel shape, occlusion, noise)")
     summaries: dict[str, dict[str, Any]] = {}
@@ -138,7 +139,9 @@ def _demo_steps(
             js = run / "eval" / f"{name}.json"
             ckpt = run / rcfg.categories[0] / name / "checkpoint.pt"
             if _stale(js, ckpt):
-                payload = evaluate_synth(run, data, name, device=cfg.device, progress=cfg.progress)
+                payload = run_eval.evaluate_synth(
+                    run, data, name, device=cfg.device, progress=cfg.progress
+                )
                 atomic_write_json(js, payload)
             summaries[name] = json.loads(js.read_text())
 

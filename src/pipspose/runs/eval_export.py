@@ -25,7 +25,7 @@ from pipspose.pose.estimator import PoseEstimator
 from pipspose.pretrained import default_field
 from pipspose.runs.evaluate import (
     ObjectResult,
-    _default_splits,
+    default_splits,
     estimate_samples,
     estimator_overrides,
     find_categories,
@@ -78,7 +78,7 @@ def predict_nocs(args: argparse.Namespace) -> Path:
     overrides = estimator_overrides(args)
     ests = load_estimators(run, args.category, args.device, args.student, **overrides)
     n = next(iter(ests.values())).config.n_points
-    splits = _default_splits(data, args.split)
+    splits = default_splits(data, args.split)
     results, skipped = estimate_samples(
         ests, synth_samples(data, splits, n, args.seed), args.batch_size, args.device, args.progress
     )

@@ -51,6 +51,7 @@ from pipspose.runs.run_folder import find_categories
 
 __all__ = [
     "ObjectResult",
+    "default_splits",
     "estimate_samples",
     "TEST_SPLITS",
     "estimator_overrides",
@@ -317,7 +318,12 @@ def synth_samples(
             yield split, s
 
 
-def _default_splits(data: Path, splits: Sequence[str] | None) -> list[str]:
+def default_splits(data: Path, splits: Sequence[str] | None) -> list[str]:
+    """``splits`` if given, else every synthetic test subset found under ``data/CAMERA``.
+
+    Raises:
+        DataFormatError: none found (the message lists what the folder holds).
+    """
     if splits:
         return list(splits)
     found = [s for s in TEST_SPLITS if (data / "CAMERA" / s).is_dir()]
@@ -377,7 +383,7 @@ def evaluate_synth(
     :func:`pipspose.runs.eval_bounds.add_bounds`. ``overrides`` go to
     :class:`EstimatorConfig` (e.g. ``query_noise``, ``ransac_iters``)."""
     run, data = Path(run), Path(data)
-    split_list = _default_splits(data, splits)
+    split_list = default_splits(data, splits)
     run = resolve_run(run)  # "pretrained": the shipped run
     student = student or default_field(run)
     ests, results, skipped = estimate_synth(
