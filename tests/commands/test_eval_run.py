@@ -87,6 +87,30 @@ def test_queries_option_cross_evaluates_a_field(
     assert "invalid choice: 'everywhere'" in capsys.readouterr().err
 
 
+def test_set_reaches_the_estimator(
+    mini_data: Path, random_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--set KEY=VALUE`` sets any EstimatorConfig field: 300 dense queries per object
+    (the default is 1024); unknown keys, bad values and run-owned keys are one-line
+    errors."""
+    out = tmp_path / "set.json"
+    assert main(["eval", "synth", "--run", str(random_run), "--data", str(mini_data),
+                 "--json-out", str(out), "--set", "ransac_iters=16", "--set", "queries=dense",
+                 "--set", "num_dense_queries=300"]) == 0  # fmt: skip
+    js = json.loads(out.read_text())
+    done = [o for o in js["objects"] if o["failed"] is None]
+    assert done and {o["num_queries"] for o in done} <= set(range(3, 301))
+    assert max(o["num_queries"] for o in done) > 150
+    for bad, msg in (("ransac_iter=3", "did you mean ransac_iters"),
+                     ("ransac_iters=many", "expected a value of type int"),
+                     ("object_scale=2", "set by the run folder"),
+                     ("queries=everywhere", "queries must be")):  # fmt: skip
+        capsys.readouterr()
+        assert main(["eval", "synth", "--run", str(random_run), "--data", str(mini_data),
+                     "--set", bad]) == 2  # fmt: skip
+        assert msg in capsys.readouterr().err, bad
+
+
 def test_eval_nocs_run_writes_a_readable_results_file(
     mini_data: Path, random_run: Path, tmp_path: Path
 ) -> None:

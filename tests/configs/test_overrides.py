@@ -92,3 +92,16 @@ def test_train_settings_and_set_reach_the_run(
     assert seen[0].student == RUN_PRESETS["tiny"].student
     assert main(["train", "teacher", "--preset", "tiny"]) == 2
     assert "needs --data and --out" in capsys.readouterr().err
+
+
+def test_parse_settings_of_a_flat_dataclass() -> None:
+    from pipspose.configs.overrides import parse_settings
+    from pipspose.pose.estimator import EstimatorConfig
+
+    got = parse_settings(EstimatorConfig, ["ransac_threshold=0.05", "queries=observed",
+                                           "ransac_threshold=0.2"], "x")  # fmt: skip
+    assert got == {"ransac_threshold": 0.2, "queries": "observed"}
+    with pytest.raises(InputError, match="did you mean refine_iters"):
+        parse_settings(EstimatorConfig, ["refine_iter=3"], "x")
+    with pytest.raises(InputError, match="KEY=VALUE"):
+        parse_settings(EstimatorConfig, ["refine_iters"], "x")

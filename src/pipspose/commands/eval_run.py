@@ -76,6 +76,12 @@ def add_common(p: argparse.ArgumentParser, required: bool) -> None:
         "students, such as pretrained) or a baseline such as field_dense",
     )
     p.add_argument(
+        "--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
+        help="any estimator setting (pipspose.pose.estimator.EstimatorConfig, e.g. "
+        "ransac_threshold=0.05, num_dense_queries=2048, refine_iters=10); repeatable, "
+        "applied over the run's estimator.json and the flags above",
+    )  # fmt: skip
+    p.add_argument(
         "--queries", choices=QUERY_CHOICES, default=None,
         help="where the field is queried at test time (default: what its training "
         "strategy implies: pips for PIPS students, dense for field_dense, observed for "

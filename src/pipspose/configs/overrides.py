@@ -14,7 +14,7 @@ from typing import Any
 from pipspose.configs.serial import ConfigMixin, field_docs, field_types
 from pipspose.errors import InputError
 
-__all__ = ["apply_overrides", "parse_value", "setting_rows"]
+__all__ = ["apply_overrides", "parse_settings", "parse_value", "setting_rows"]
 
 _TRUE, _FALSE = ("true", "yes", "on", "1"), ("false", "no", "off", "0")
 
@@ -112,3 +112,32 @@ def apply_overrides(cfg: ConfigMixin, items: list[str]) -> Any:
             )
         cfg = _set(cfg, key.split("."), parse_value(leaves[key][0], text, key))
     return cfg
+
+
+def parse_settings(cls: type, items: list[str], listing: str) -> dict[str, Any]:
+    """``{field: value}`` of a flat settings dataclass ``cls`` from ``KEY=VALUE`` items
+    (later items win), each parsed by the field's annotated type; ``listing`` names
+    where the keys are listed (for the error on an unknown key).
+
+    >>> from dataclasses import dataclass
+    >>> @dataclass
+    ... class S:
+    ...     k: int = 1
+    ...     mode: str = "a"
+    >>> parse_settings(S, ["k=3", "mode=b"], "S")
+    {'k': 3, 'mode': 'b'}
+    """
+    hints = field_types(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise InputError(f"--set expects KEY=VALUE, got {item!r}")
+        if key not in names:
+            near = difflib.get_close_matches(key, names, n=3)
+            hint = f"; did you mean {', '.join(near)}?" if near else ""
+            raise InputError(f"--set {key}: no such setting{hint} ({listing} lists them)")
+        out[key] = parse_value(hints[key], text, key)
+    return out

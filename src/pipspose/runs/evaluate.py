@@ -34,6 +34,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from pipspose.configs.overrides import parse_settings
 from pipspose.configs.synth_presets import TEST_SPLITS
 from pipspose.data.layout import folder_contents, has_bop_scenes
 from pipspose.data.nocs import NocsDataset
@@ -42,7 +43,7 @@ from pipspose.errors import DataFormatError, DegenerateInputError, InputError
 from pipspose.evaluation.pose_errors import rotation_errors_deg, translation_errors_cm
 from pipspose.evaluation.summary import summarize_errors
 from pipspose.pose.calibration import crossfit_coverage
-from pipspose.pose.estimator import PoseEstimator
+from pipspose.pose.estimator import EstimatorConfig, PoseEstimator
 from pipspose.pose.uncertainty import coverage, mahalanobis_sq, pose_error_vector
 from pipspose.pretrained import default_field, resolve_run
 from pipspose.runs.eval_bounds import add_bounds, batch_bounds
@@ -419,10 +420,17 @@ def evaluate_synth(
 
 def estimator_overrides(args: argparse.Namespace) -> dict[str, Any]:
     """The :class:`EstimatorConfig` fields the common options set (``--ransac-iters``,
-    ``--queries``); an option left at its default sets nothing."""
+    ``--queries``, then every ``--set KEY=VALUE``); an option left at its default sets
+    nothing. ``object_scale`` and the instance-level fields come from the run."""
     out: dict[str, Any] = {}
     if getattr(args, "ransac_iters", 0):
         out["ransac_iters"] = int(args.ransac_iters)
     if getattr(args, "queries", None):
         out["queries"] = str(args.queries)
+    items = list(getattr(args, "settings", None) or [])
+    sets = parse_settings(EstimatorConfig, items, "EstimatorConfig's fields")
+    fixed = sorted(set(sets) & {"object_scale", "mode", "model_extents"})
+    if fixed:
+        raise InputError(f"--set {fixed[0]}: set by the run folder, not on the command line")
+    out.update(sets)
     return out
