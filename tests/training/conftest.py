@@ -8,26 +8,19 @@ from pathlib import Path
 import pytest
 
 from pipspose.configs.run_presets import RunConfig, run_preset
-from pipspose.data.synthetic import generate as gen
+from pipspose.testing import make_mini_data, mini_preset
 
 #: 8 training frames (laptop and mug alternate: 4 objects each), 2 per test split,
 #: 96x72 so every object keeps >= 400 depth pixels (N = 160 or 256 points).
-MINI = gen.SynthPreset(
-    "mini_stages",
-    ("laptop", "mug"),
-    gen._frames(8, 2),
-    width=96,
-    height=72,
-    instances=2,
-    test_instances=1,
+MINI = mini_preset(
+    "mini_stages", ("laptop", "mug"), train=8, test=2, width=96, height=72, instances=2,
     chamfer_points=300,
-)
+)  # fmt: skip
 
 
 def make_mini_dataset(out: Path) -> Path:
-    """Render :data:`MINI` in the NOCS layout into ``out``."""
-    gen.generate_dataset(out, MINI, "nocs", seed=3, workers=1, progress=False, figure=False)
-    return out
+    """Render :data:`MINI` in the NOCS layout into ``out`` (seed 3)."""
+    return make_mini_data(out, MINI, seed=3)
 
 
 def small_run_config(data: Path, **changes: object) -> RunConfig:

@@ -44,10 +44,12 @@ def mini_preset(
     test: int = 2,
     width: int = 64,
     height: int = 48,
+    instances: int = 1,
+    chamfer_points: int = 200,
 ) -> SynthPreset:
     """``train`` frames in the training split and ``test`` in each test split of
-    ``width`` x ``height`` pixels, one shape instance per category and pool, 200 Chamfer
-    points per mesh.
+    ``width`` x ``height`` pixels, ``instances`` shape instances per category in the
+    training pool (one in the test pools), ``chamfer_points`` Chamfer points per mesh.
 
     >>> p = mini_preset("mini_report", ("laptop",), train=4, test=2, width=96, height=72)
     >>> dict(p.frames)["train"], dict(p.frames)["test_noise"], p.instances
@@ -59,9 +61,9 @@ def mini_preset(
         _frames(train, test),
         width=width,
         height=height,
-        instances=1,
+        instances=instances,
         test_instances=1,
-        chamfer_points=200,
+        chamfer_points=chamfer_points,
     )
 
 
