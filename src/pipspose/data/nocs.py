@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pipspose.data.layout import no_nocs_frames
 from pipspose.data.nocs_io import NocsFrame, read_nocs_frame
 from pipspose.data.pointsample import subsample_indices
 from pipspose.data.types import BadFrame, Sample, crop_around_mask
@@ -306,8 +307,6 @@ class NocsDataset(torch.utils.data.Dataset):
             rel = meta.parent.relative_to(self.folder) / stem
             refs.append(_FrameRef(meta.parent, int(stem), rel.as_posix(), ids))
         if not refs:
-            from pipspose.data.layout import no_nocs_frames
-
             raise no_nocs_frames(self.folder)
         return refs
 

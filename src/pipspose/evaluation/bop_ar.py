@@ -47,6 +47,7 @@ from pipspose.data.bop_io import (
     scene_dir,
 )
 from pipspose.data.bop_targets import valid_gt_mask
+from pipspose.data.layout import no_bop_scenes
 from pipspose.errors import DataFormatError, DegenerateInputError
 from pipspose.evaluation.bop_errors import (
     VSD_DELTA,
@@ -330,8 +331,6 @@ def evaluate_bop19(
     if not root.is_dir():
         raise DataFormatError(root, "dataset folder not found")
     if not (root / split).is_dir() or not list_scene_ids(root, split):
-        from pipspose.data.layout import no_bop_scenes
-
         raise no_bop_scenes(root, split)
     t_start = time.perf_counter()
     info_path = models_info_path(root)

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from pipspose.errors import DataFormatError
+from pipspose.utils.atomic import atomic_write_text
 
 #: Query modes that ask the PIPS sampler for points (the others need no sampler).
 PIPS_QUERIES = ("pips", "pips_c")
@@ -73,7 +74,6 @@ def read_settings(field_dir: str | Path) -> dict[str, Any]:
 def write_settings(field_dir: str | Path, settings: dict[str, Any], **record: Any) -> Path:
     """Write ``field_dir/estimator.json`` atomically with ``settings`` and the provenance
     ``record`` (e.g. ``chosen_on``, ``metric``, ``candidates``); returns the path."""
-    from pipspose.utils.atomic import atomic_write_text
 
     unknown = sorted(set(settings) - set(TUNABLE))
     if unknown:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipspose.evaluation.bop_results import write_bop_results
 from pipspose.pose.api import Prediction, predict_frame, run_min_points
 from pipspose.pose.estimator import PoseEstimator
 from pipspose.pose.frame_files import FrameFiles
@@ -127,8 +128,6 @@ def predict_frames(
             im_id = bop.im_id if bop.im_id is not None else int(f.name)
             rows.append(pred.bop_estimate(bop.scene_id, im_id, bop.obj_id))
     if bop is not None:
-        from pipspose.evaluation.bop_results import write_bop_results
-
         write_bop_results(bop.csv, rows)
         report(f"BOP19 rows ({len(rows)}, NOCS canonical frame, mm) -> {bop.csv}")
     return preds
