@@ -89,6 +89,19 @@ def _set(cfg: Any, path: list[str], value: Any) -> Any:
     return cfg.replace(**{path[0]: _set(getattr(cfg, path[0]), path[1:], value)})
 
 
+def _key_value(item: str, keys: list[str], listing: str) -> tuple[str, str]:
+    """``(key, text)`` of one ``KEY=VALUE`` item whose key is one of ``keys``."""
+    key, sep, text = item.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise InputError(f"--set expects KEY=VALUE, got {item!r}")
+    if key not in keys:
+        near = difflib.get_close_matches(key, keys, n=3)
+        hint = f"; did you mean {', '.join(near)}?" if near else ""
+        raise InputError(f"--set {key}: no such setting{hint} ({listing} lists them)")
+    return key, text
+
+
 def apply_overrides(cfg: ConfigMixin, items: list[str]) -> Any:
     """``cfg`` with every ``KEY=VALUE`` of ``items`` applied in order (each validated by
     the config's own checks).
@@ -100,16 +113,7 @@ def apply_overrides(cfg: ConfigMixin, items: list[str]) -> Any:
     """
     leaves = _leaves(cfg)
     for item in items:
-        key, sep, text = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise InputError(f"--set expects KEY=VALUE, got {item!r}")
-        if key not in leaves:
-            near = difflib.get_close_matches(key, list(leaves), n=3)
-            hint = f"; did you mean {', '.join(near)}?" if near else ""
-            raise InputError(
-                f"--set {key}: no such setting{hint} (`pipspose train settings` lists them)"
-            )
+        key, text = _key_value(item, list(leaves), "`pipspose train settings`")
         cfg = _set(cfg, key.split("."), parse_value(leaves[key][0], text, key))
     return cfg
 
@@ -131,13 +135,6 @@ def parse_settings(cls: type, items: list[str], listing: str) -> dict[str, Any]:
     names = [f.name for f in dataclasses.fields(cls)]
     out: dict[str, Any] = {}
     for item in items:
-        key, sep, text = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise InputError(f"--set expects KEY=VALUE, got {item!r}")
-        if key not in names:
-            near = difflib.get_close_matches(key, names, n=3)
-            hint = f"; did you mean {', '.join(near)}?" if near else ""
-            raise InputError(f"--set {key}: no such setting{hint} ({listing} lists them)")
+        key, text = _key_value(item, names, listing)
         out[key] = parse_value(hints[key], text, key)
     return out
