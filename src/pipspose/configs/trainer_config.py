@@ -47,6 +47,14 @@ class TrainerConfig(ConfigMixin):
     val_every: int = 0
     """Run the stage's ``validate(model)`` (when it has one) every this many steps and
     at the end, logging its values as ``val/<name>`` (0: never)."""
+    ema_decay: float = 0.0
+    """Keep an exponential moving average of the weights with this decay per step
+    (0: off; e.g. 0.998 averages over ~500 steps, warmed up as ``min(decay, (1 + t) /
+    (10 + t))``). With it, the checkpoint's ``model`` is the average (what inference
+    loads), the raw weights are kept for resuming, and validation logs both
+    (``val/...`` the average, ``val_raw/...`` the raw weights)."""
+
+    LATER_KEYS = {"ema_decay": 0.0}
 
     def __post_init__(self) -> None:
         if self.lr_schedule not in ("constant", "cosine"):
@@ -55,6 +63,8 @@ class TrainerConfig(ConfigMixin):
             )
         if self.warmup_steps < 0 or self.ckpt_every_s < 0 or self.val_every < 0:
             raise InputError("warmup_steps, ckpt_every_s and val_every must be >= 0")
+        if not 0 <= self.ema_decay < 1:
+            raise InputError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
 
     def lr_at(self, step: int) -> float:
         """The learning rate of optimiser step ``step`` (0-based).

@@ -13,6 +13,7 @@ gradients of 1 process with the combined batch).
 
 from __future__ import annotations
 
+import copy
 import csv
 import logging
 import math
@@ -26,7 +27,7 @@ import torch
 from tqdm import tqdm
 
 from pipspose.configs.trainer_config import TrainerConfig
-from pipspose.errors import PipsposeError
+from pipspose.errors import InputError, PipsposeError
 from pipspose.training.checkpoint import (
     capture_rng_state,
     load_checkpoint,
@@ -140,10 +141,16 @@ def train(
     torch.manual_seed(cfg.seed)
     model = stage.build_model().to(info.device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    ema = WeightAverage(model, cfg.ema_decay) if cfg.ema_decay > 0 else None
     start = 0
     if ckpt_path.exists():
         ck = load_checkpoint(ckpt_path, expected_config=full_config, ignore_keys=ignore)
-        model.load_state_dict(ck.model)
+        raw = ck.extra.get(RAW_WEIGHTS_KEY)
+        model.load_state_dict(raw if raw is not None else ck.model)
+        if ema is not None:
+            # a checkpoint written without averaging starts the average at its weights
+            ema.model.load_state_dict(ck.model)
+            ema.updates = int(ck.extra.get("ema_updates", ck.step if raw is not None else 0))
         if ck.optimizer is not None:
             opt.load_state_dict(ck.optimizer)
             for group in opt.param_groups:  # the config's lr, not the checkpoint's
@@ -158,14 +165,20 @@ def train(
 
     def checkpoint(step: int, losses: dict[str, float]) -> None:
         if info.is_main:
+            extra: dict[str, Any] = {"losses": losses}
+            weights = unwrap_model(model).state_dict()
+            if ema is not None:  # inference loads `model`: the average
+                extra[RAW_WEIGHTS_KEY] = weights
+                extra["ema_updates"] = ema.updates
+                weights = ema.model.state_dict()
             save_checkpoint(
                 ckpt_path,
-                model=unwrap_model(model).state_dict(),
+                model=weights,
                 optimizer=opt.state_dict(),
                 step=step,
                 config=full_config,
                 rng=capture_rng_state(),
-                extra={"losses": losses},
+                extra=extra,
             )
         barrier(info)
 
@@ -215,6 +228,8 @@ def train(
                     "the learning rate or check the data"
                 )
             opt.step()
+            if ema is not None:
+                ema.update(model)
             done = step + 1
             if done % cfg.log_every == 0 or done == cfg.max_steps:
                 last = {k: float(all_reduce_mean(v.detach(), info)) for k, v in losses.items()}
@@ -234,9 +249,11 @@ def train(
             ):
                 ddp_model.eval()
                 with torch.no_grad():
-                    vals_v = validate(unwrap_model(model))
+                    vals_v = validate(unwrap_model(model) if ema is None else ema.model)
+                    raw_v = validate(unwrap_model(model)) if ema is not None else {}
                 ddp_model.train()
                 row = {f"val/{k}": float(v) for k, v in vals_v.items()}
+                row.update({f"val_raw/{k}": float(v) for k, v in raw_v.items()})
                 row["cpu_s"] = time.process_time() - cpu0
                 if logger is not None:
                     logger.write(done, row)
@@ -258,13 +275,54 @@ def train(
         if logger is not None:
             logger.close()
     return TrainResult(
-        model=unwrap_model(model),
+        model=unwrap_model(model) if ema is None else ema.model,
         steps=cfg.max_steps,
         resumed_from=start,
         last_losses=last,
         wall_s=time.perf_counter() - t0,
         checkpoint=ckpt_path if ckpt_path.exists() else None,
     )
+
+
+#: Checkpoint ``extra`` key of the raw (non-averaged) weights of a run with ``ema_decay``.
+RAW_WEIGHTS_KEY = "train_model"
+
+
+class WeightAverage:
+    """Exponential moving average of a model's parameters and buffers.
+
+    After update ``t`` (1-based) the average moves by ``1 - d_t`` toward the weights,
+    ``d_t = min(decay, t / (9 + t))``: the first updates follow the weights closely, so
+    an early average is not dragged toward the initialisation.
+
+    >>> m = torch.nn.Linear(1, 1, bias=False)
+    >>> _ = m.weight.data.fill_(0.0)
+    >>> avg = WeightAverage(m, 0.5)
+    >>> _ = m.weight.data.fill_(1.0)
+    >>> avg.update(m)  # d_1 = min(0.5, 1 / 10)
+    >>> round(float(avg.model.weight), 6)
+    0.9
+    """
+
+    def __init__(self, model: torch.nn.Module, decay: float) -> None:
+        if not 0 < decay < 1:
+            raise InputError(f"decay must be in (0, 1), got {decay}")
+        self.decay = decay
+        self.model = copy.deepcopy(unwrap_model(model)).requires_grad_(False)
+        self.updates = 0
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        """Move the average toward ``model``'s current weights (one optimiser step)."""
+        self.updates += 1
+        d = min(self.decay, self.updates / (9 + self.updates))
+        src = unwrap_model(model).state_dict()
+        for name, avg in self.model.state_dict().items():
+            cur = src[name].detach()
+            if avg.dtype.is_floating_point:
+                avg.mul_(d).add_(cur, alpha=1 - d)
+            else:
+                avg.copy_(cur)
 
 
 def _last_ckpt_step(start: int, step: int, cfg: TrainerConfig) -> int:
