@@ -38,25 +38,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "what is wrong and how to fix it (exit status 2)."
         ),
     )
-    p.add_argument("--rgb", type=Path, required=True, help="colour image (8-bit) or a directory")
-    p.add_argument(
-        "--depth",
-        type=Path,
-        required=True,
-        help="depth: 16-bit PNG/TIFF in mm, float32 TIFF/.npy in metres, or a directory",
+    inputs = (
+        ("--rgb", "colour image (8-bit) or a directory"),
+        ("--depth", "depth: 16-bit PNG/TIFF in mm, float32 TIFF/.npy in metres, or a directory"),
+        ("--mask", "object mask (non-zero = object; see --instance) or a directory"),
+        ("--camera", 'intrinsics JSON: {"fx", "fy", "cx", "cy"} or {"K": 3x3}, pixels'),
     )
-    p.add_argument(
-        "--mask",
-        type=Path,
-        required=True,
-        help="object mask (non-zero = object; see --instance) or a directory",
-    )
-    p.add_argument(
-        "--camera",
-        type=Path,
-        required=True,
-        help='intrinsics JSON: {"fx", "fy", "cx", "cy"} or {"K": 3x3}, pixels',
-    )
+    for flag, text in inputs:
+        p.add_argument(flag, type=Path, required=True, help=text)
     p.add_argument(
         "--run",
         type=run_arg,
