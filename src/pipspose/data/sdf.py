@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pipspose.data.nocs import read_nocs_model
 from pipspose.errors import DataFormatError, DegenerateInputError, InputError
 
 __all__ = [
@@ -371,7 +372,6 @@ def mesh_for_nocs_source(data_root: Path | str, source: str) -> tuple[np.ndarray
     sample, from its ``Sample.source`` (``.../CAMERA/<split>/<scene>/<idx>#inst<k>``):
     the frame's ``_meta.txt`` names the model, found in ``obj_models/*/<synset>/<name>``.
     """
-    from pipspose.data.nocs import read_nocs_model
 
     m = _SOURCE.match(source)
     if m is None:

@@ -26,6 +26,7 @@ import numpy as np
 from PIL import Image
 from tqdm import tqdm
 
+from pipspose.data.bop import BopDataset, BopItem
 from pipspose.data.layout import (
     BOP_SCENE_GLOB,
     folder_contents,
@@ -35,8 +36,11 @@ from pipspose.data.layout import (
     no_bop_scenes,
     no_nocs_frames,
 )
+from pipspose.data.nocs import NocsDataset
+from pipspose.data.nocs_io import frame_paths
 from pipspose.data.types import BadFrame, BadInstance
 from pipspose.errors import DataFormatError, InputError
+from pipspose.geometry.symmetry import CLASS_NAMES
 
 __all__ = ["dataset_stats", "summary", "detect_format"]
 
@@ -118,9 +122,6 @@ class _Acc:
 def _nocs_stats(
     path: Path, max_images: int | None, progress: bool
 ) -> tuple[dict, list[tuple[BadFrame, int]], list[BadInstance]]:
-    from pipspose.data.nocs import NocsDataset
-    from pipspose.data.nocs_io import frame_paths
-    from pipspose.geometry.symmetry import CLASS_NAMES
 
     first = NocsDataset(path, n_points=1)
     kind = "real"
@@ -162,7 +163,6 @@ def _nocs_stats(
 def _bop_stats(
     path: Path, max_images: int | None, progress: bool
 ) -> tuple[dict, list[tuple[BadFrame, int]], list[BadInstance]]:
-    from pipspose.data.bop import BopDataset, BopItem
 
     splits = sorted({p.parent.parent.name for p in path.glob(BOP_SCENE_GLOB)})
     accs: dict[str, _Acc] = {}

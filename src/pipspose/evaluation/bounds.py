@@ -25,6 +25,7 @@ import torch
 
 from pipspose.errors import DegenerateInputError, InputError
 from pipspose.evaluation.pose_errors import translation_errors_cm
+from pipspose.losses.field import symmetric_target
 
 __all__ = [
     "CENTROID_ROTATION",
@@ -67,7 +68,6 @@ def coord_rms(
     >>> coord_rms(x @ flip.T, x, Rs).tolist(), round(float(coord_rms(x + 0.1, x, Rs[:, :1])), 6)
     ([0.0], 0.173205)
     """
-    from pipspose.training.stages import symmetric_target
 
     if pred.shape != target.shape or pred.dim() != 3 or pred.shape[-1] != 3:
         raise InputError(

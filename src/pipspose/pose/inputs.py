@@ -37,6 +37,7 @@ import numpy as np
 import torch
 from PIL import Image
 
+from pipspose.data.nocs_io import CAMERA_NO_DEPTH
 from pipspose.errors import DataFormatError, DegenerateInputError, InputError
 from pipspose.geometry.camera import intrinsics_from_json
 
@@ -238,7 +239,6 @@ def read_depth(path: PathLike, encoding: str = "raw", cli: bool = False) -> np.n
 
 
 def _read_nocs_camera_depth(path: Path, cli: bool) -> np.ndarray:
-    from pipspose.data.nocs_io import CAMERA_NO_DEPTH
 
     im = _open_image(path, "depth", "depth", cli)
     if im.mode not in ("RGB", "RGBA"):

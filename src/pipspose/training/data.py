@@ -26,6 +26,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from pipspose.data.bop import BopDataset
+from pipspose.data.nocs import NocsDataset
 from pipspose.data.types import Sample
 from pipspose.errors import DataFormatError, InputError
 from pipspose.geometry.symmetry import NOCS_CLASS_IDS
@@ -304,7 +306,6 @@ def _frame_classes(meta: Path) -> dict[int, int]:
 def _nocs_samples(
     data_dir: Path, split: str, category: str, n_points: int, seed: int, progress: bool
 ) -> tuple[list[Sample], Path]:
-    from pipspose.data.nocs import NocsDataset
 
     if category not in NOCS_CLASS_IDS or category == "BG":
         names = [c for c in NOCS_CLASS_IDS if c != "BG"]
@@ -333,7 +334,6 @@ def _nocs_samples(
 def _bop_samples(
     data_dir: Path, split: str, category: str, n_points: int, seed: int, progress: bool
 ) -> tuple[list[Sample], Path]:
-    from pipspose.data.bop import BopDataset
 
     try:
         obj_id = int(category.removeprefix("obj_"))
