@@ -25,6 +25,7 @@ from pipspose.data.nocs_format import (
     frame_paths,
 )
 from pipspose.errors import DataFormatError, DegenerateInputError, InputError
+from pipspose.geometry.ransac import ransac_similarity
 
 __all__ = ["FIT_INLIER_M", "FIT_MAX_POINTS", "FIT_RANSAC_ITERS", "read_nocs_frame"]
 
@@ -174,8 +175,6 @@ def _fit_pose(
     Umeyama fits, as the NOCS authors aligned theirs (depth edges and mixed pixels are
     outliers of a plain least-squares fit)."""
     import torch
-
-    from pipspose.geometry.ransac import ransac_similarity
 
     v, u = np.nonzero(sel & (depth_mm > 0))
     if len(u) < 3:

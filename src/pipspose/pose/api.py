@@ -18,16 +18,14 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import torch
 
 from pipspose.errors import InputError
+from pipspose.evaluation.bop_results import BopEstimate
 from pipspose.pose.inputs import Frame, InputLimits, check_valid_points, load_frame
-
-if TYPE_CHECKING:
-    from pipspose.evaluation.bop_results import BopEstimate
 
 __all__ = ["FrameEstimator", "Prediction", "predict_frame", "run_min_points"]
 
@@ -196,8 +194,6 @@ class Prediction:
         ``models_info.json``) maps it to a model's frame as
         :func:`pipspose.runs.eval_export.bop_estimates` does.
         """
-        from pipspose.evaluation.bop_results import BopEstimate
-
         t_mm = np.asarray(self.t, np.float64) * 1000.0
         if model_centre_mm is not None:
             t_mm = t_mm - self.R @ np.asarray(model_centre_mm, np.float64)

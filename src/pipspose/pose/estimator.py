@@ -54,6 +54,7 @@ from pipspose.pose.queries import (
 from pipspose.pose.run_models import load_run_models, sampler_path
 from pipspose.pose.settings import PIPS_QUERIES, QUERY_CHOICES, read_settings
 from pipspose.pose.uncertainty import summarize_covariance
+from pipspose.pretrained import default_field, resolve_run
 from pipspose.utils.device import check_device
 
 __all__ = [
@@ -269,7 +270,6 @@ class PoseEstimator(nn.Module):
         raises :class:`DataFormatError`.
         """
         dev = check_device(device)  # a bad name or missing CUDA says so before any load
-        from pipspose.pretrained import default_field, resolve_run
 
         run = resolve_run(run)  # "pretrained": the shipped run
         student = student or default_field(run)
