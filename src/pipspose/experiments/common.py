@@ -34,8 +34,8 @@ import numpy as np
 
 from pipspose.configs.field_presets import FieldConfig
 from pipspose.configs.run_presets import RunConfig, run_preset
+from pipspose.configs.synth_presets import PRESETS
 from pipspose.data.synthetic.generate import generate_dataset
-from pipspose.data.synthetic.presets import PRESETS
 from pipspose.errors import DataFormatError, InputError
 from pipspose.experiments.context import SYNTH_PRESET, ExperimentContext
 from pipspose.experiments.eval_cache import cached_summary, student_eval_key

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pipspose.configs.run_presets import RUN_PRESETS, SYNTH_PRESET
+from pipspose.configs.synth_presets import PRESETS
 from pipspose.errors import InputError
 from pipspose.utils.device import check_device
 
@@ -45,8 +46,6 @@ class ExperimentContext:
         if not self.seeds or any(isinstance(s, bool) or not isinstance(s, int) for s in self.seeds):
             raise InputError(f"seeds must be a non-empty list of ints, got {self.seeds!r}")
         if self.test_frames is not None:  # the data preset's own check, before any training
-            from pipspose.data.synthetic.presets import PRESETS
-
             PRESETS[SYNTH_PRESET[self.preset]].with_test_frames(self.test_frames)
         check_device(self.device)  # before any data is rendered
         self.out_dir, self.work_dir = Path(self.out_dir), Path(self.work_dir)

@@ -6,6 +6,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from pipspose.configs.synth_presets import PRESETS
+
 __all__ = ["grown_split_frames", "split_frames", "split_frames_and_preset"]
 
 
@@ -29,7 +31,6 @@ def split_frames(data: Path) -> dict[str, int] | None:
 def grown_split_frames(data: Path) -> dict[str, int] | None:
     """The test frame counts of ``data`` when they differ from its preset's (a folder
     grown by ``--test-frames``), else None."""
-    from pipspose.data.synthetic.presets import PRESETS
 
     got = split_frames_and_preset(data)
     if got is None or got[1] not in PRESETS or got[0] == PRESETS[got[1]].test_frames():

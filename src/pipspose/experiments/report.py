@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from pipspose.runs.train_summary import training_threads
 from pipspose.utils.atomic import atomic_write_bytes, atomic_write_text
 
 if TYPE_CHECKING:
@@ -205,7 +206,6 @@ def write_tables(
 def _threads_line(ctx: ExperimentContext) -> list[str]:
     """The header line on the training calls' torch thread counts (none without runs):
     a run is bit-reproducible only with the same count."""
-    from pipspose.runs.train_summary import training_threads
 
     if not ctx.runs:
         return []
