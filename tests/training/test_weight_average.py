@@ -92,3 +92,27 @@ def test_without_average_the_checkpoint_is_the_raw_model(tmp_path) -> None:
     ck = load_checkpoint(tmp_path / "toy" / "checkpoint.pt")
     assert RAW_WEIGHTS_KEY not in ck.extra
     assert torch.equal(_flat(ck.model), _flat(res.model.state_dict()))
+
+
+def test_the_average_validates_in_eval_mode(tmp_path) -> None:
+    """Validating the average must not run batch norm on batch statistics or move its
+    running statistics (it did before the fix: the average stayed in train mode)."""
+
+    @dataclass
+    class BnStage(ToyStage):
+        def build_model(self) -> torch.nn.Module:
+            return torch.nn.Sequential(torch.nn.Linear(self.width, 3), torch.nn.BatchNorm1d(3),
+                                       torch.nn.Linear(3, 1))  # fmt: skip
+
+        def validate(self, model):
+            before = model[1].running_mean.clone()
+            x = torch.randn(5, self.width, generator=torch.Generator().manual_seed(0)) * 50
+            model(x)
+            return {"moved": float((model[1].running_mean - before).abs().max()),
+                    "training": float(model.training)}  # fmt: skip
+
+    train(BnStage(), _cfg(val_every=6), tmp_path)
+    rows = list(csv.DictReader(open(tmp_path / "toy" / "log.csv")))
+    vals = {r["name"]: float(r["value"]) for r in rows if r["name"].startswith("val")}
+    assert vals["val/moved"] == 0.0 and vals["val/training"] == 0.0
+    assert vals["val_raw/moved"] == 0.0 and vals["val_raw/training"] == 0.0

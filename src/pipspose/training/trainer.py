@@ -308,7 +308,9 @@ class WeightAverage:
         if not 0 < decay < 1:
             raise InputError(f"decay must be in (0, 1), got {decay}")
         self.decay = decay
-        self.model = copy.deepcopy(unwrap_model(model)).requires_grad_(False)
+        # never trained: eval mode, so validating it reads (and does not update) the
+        # batch-norm running statistics it averages
+        self.model = copy.deepcopy(unwrap_model(model)).requires_grad_(False).eval()
         self.updates = 0
 
     @torch.no_grad()
