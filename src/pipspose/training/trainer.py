@@ -150,7 +150,7 @@ def train(
         if ema is not None:
             # a checkpoint written without averaging starts the average at its weights
             ema.model.load_state_dict(ck.model)
-            ema.updates = int(ck.extra.get("ema_updates", ck.step if raw is not None else 0))
+            ema.updates = int(ck.extra.get("ema_updates", 0))
         if ck.optimizer is not None:
             opt.load_state_dict(ck.optimizer)
             for group in opt.param_groups:  # the config's lr, not the checkpoint's
