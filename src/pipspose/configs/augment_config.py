@@ -20,6 +20,10 @@ class CloudAugment:
     """Smallest fraction of the pool a cut-out keeps."""
     depth_noise: float = 0.0
     """Largest depth-noise standard deviation, metres."""
+    handle_symmetry: bool = False
+    """Mugs: a view whose cut-out removed the handle is trained with the hidden-handle
+    symmetry (the NOCS rule applied to the cut view, :mod:`pipspose.training.handle_cut`);
+    ``False``: every view keeps its frame's flag."""
 
     def __post_init__(self) -> None:
         if not 0 <= self.occlusion_prob <= 1:

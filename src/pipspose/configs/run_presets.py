@@ -37,6 +37,7 @@ LEGACY_DEFAULTS: dict[str, Any] = {
     "occlusion_prob": 0.0,
     "min_visible": 0.1,
     "depth_noise": 0.0,
+    "handle_symmetry": False,
     "query_mix": [0.0, 0.0],
     "dense_near_sigma": 0.05,
     "coord_weight": 0.0,
@@ -122,6 +123,10 @@ class RunConfig(ConfigMixin):
     """With a pool: smallest fraction of the pool an occlusion cut-out keeps."""
     depth_noise: float = 0.0
     """With a pool: largest depth-noise std added along the rays, metres."""
+    handle_symmetry: bool = False
+    """With a pool, mugs: a view whose cut-out removed the handle is trained as symmetric
+    about y (the NOCS hidden-handle rule applied to the cut view); ``False``: the
+    frame's own handle flag."""
     query_mix: tuple[float, float] = (0.0, 0.0)
     """``(near, inside)`` fractions of the teacher's dense queries drawn near the
     observed surface and inside the object's box (the rest uniform in the cube);
@@ -241,7 +246,9 @@ class RunConfig(ConfigMixin):
         point pool)."""
         if self.pool_points <= self.n_points:
             return None
-        return CloudAugment(self.occlusion_prob, self.min_visible, self.depth_noise)
+        return CloudAugment(
+            self.occlusion_prob, self.min_visible, self.depth_noise, self.handle_symmetry
+        )
 
     def with_rgb(self, mode: str) -> RunConfig:
         """A copy with the RGB input ``mode`` and the field's ``rgb_dim`` set to match.

@@ -292,6 +292,7 @@ def _train_category(
                 dense_near_sigma=cfg.dense_near_sigma,
                 coord_weight=cfg.coord_weight,
                 val_data=val,
+                sym_steps=cfg.sym_steps,
             ),
             cfg.teacher,
         )
@@ -339,6 +340,7 @@ def _train_category(
             augment=cfg.augment(),
             coord_weight=cfg.coord_weight,
             val_data=val,
+            sym_steps=cfg.sym_steps,
         )
         if strategy in PIPS_STRATEGIES and (
             _finished_stage(cat_dir, sstage, cfg.student.max_steps) is None

@@ -24,7 +24,7 @@ import torch
 from pipspose.configs.augment_config import CloudAugment
 from pipspose.errors import InputError
 
-__all__ = ["CloudAugment", "augment_clouds"]
+__all__ = ["CloudAugment", "augment_clouds", "augment_clouds_indexed"]
 
 
 def augment_clouds(
@@ -44,6 +44,24 @@ def augment_clouds(
     >>> pool = torch.randn(2, 100, 3) * 0.1 + torch.tensor([0.0, 0.0, 1.5])
     >>> augment_clouds(pool, 40, g, CloudAugment(occlusion_prob=1.0)).shape
     torch.Size([2, 40, 3])
+    """
+    return augment_clouds_indexed(pool, n, generator, cfg)[0]
+
+
+def augment_clouds_indexed(
+    pool: torch.Tensor, n: int, generator: torch.Generator, cfg: CloudAugment
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`augment_clouds` and the pool index of every output point.
+
+    The same draws in the same order, so both give the same cloud for one generator
+    state. Returns ``(B, N, 3)`` points and ``(B, N)`` int64 pool indices (what
+    :func:`pipspose.training.handle_cut.handle_survives` reads).
+
+    >>> g = torch.Generator().manual_seed(0)
+    >>> pool = torch.randn(2, 100, 3) * 0.1 + torch.tensor([0.0, 0.0, 1.5])
+    >>> pts, idx = augment_clouds_indexed(pool, 40, g, CloudAugment())
+    >>> bool((torch.gather(pool, 1, idx[..., None].expand(-1, -1, 3)) == pts).all())
+    True
     """
     if pool.dim() != 3 or pool.shape[-1] != 3 or pool.shape[1] < 1:
         raise InputError(f"pool must have shape (B, P>=1, 3), got {tuple(pool.shape)}")
@@ -79,4 +97,4 @@ def augment_clouds(
         eps = torch.randn(B, n, generator=generator, dtype=dtype) * sigma
         dirs = out / out.norm(dim=-1, keepdim=True).clamp_min(1e-12)
         out = out + eps[..., None] * dirs
-    return out
+    return out, idx

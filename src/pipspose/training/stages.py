@@ -46,14 +46,16 @@ from pipspose.data.queries import (
 )
 from pipspose.errors import DataFormatError, InputError
 from pipspose.geometry.rotations import random_rotations
+from pipspose.geometry.symmetry import NOCS_MUG_ID, Symmetry
 from pipspose.losses.field import coordinate_mse, symmetric_target
 from pipspose.losses.uncertainty import anisotropic_kl_loss, scalar_uncertainty_loss
 from pipspose.models.field import ImplicitField
 from pipspose.models.heads import covariance_factors
 from pipspose.nn.colour import rgb_input_dim
-from pipspose.training.augment import CloudAugment, augment_clouds
+from pipspose.training.augment import CloudAugment, augment_clouds_indexed
 from pipspose.training.checkpoint import load_checkpoint
-from pipspose.training.data import TrainingSet
+from pipspose.training.data import DEFAULT_SYM_STEPS, TrainingSet
+from pipspose.training.handle_cut import cut_view_symmetry
 from pipspose.training.validation import validation_metrics
 
 __all__ = [
@@ -246,6 +248,7 @@ class FieldStage:
     dense_near_sigma: float = 0.05
     coord_weight: float = 0.0
     val_data: dict[str, TrainingSet] | None = None
+    sym_steps: int = DEFAULT_SYM_STEPS
 
     def __post_init__(self) -> None:
         if self.augment is not None and self.data.pool is None:
@@ -296,7 +299,10 @@ class FieldStage:
         from their defaults (so older checkpoints still resume)."""
         out: dict[str, Any] = {}
         if self.augment is not None:
-            out["augment"] = dataclasses.asdict(self.augment)
+            aug = dataclasses.asdict(self.augment)
+            if not aug["handle_symmetry"]:  # added later: absent when off (old runs resume)
+                del aug["handle_symmetry"]
+            out["augment"] = aug
         if tuple(self.query_mix) != (0.0, 0.0):
             out["query_mix"] = [float(v) for v in self.query_mix]
             out["dense_near_sigma"] = self.dense_near_sigma
@@ -369,10 +375,16 @@ class FieldStage:
         idx = self.data.pick(self.batch_size, generator)
         d = self.data.index(idx)
         queries, target = self._queries(d, idx, generator)
-        points = d.points
+        points, sym = d.points, d.sym_rotations
         if self.augment is not None:
             assert d.pool is not None
-            points = augment_clouds(d.pool, self.data.num_points, generator, self.augment)
+            points, kept = augment_clouds_indexed(
+                d.pool, self.data.num_points, generator, self.augment
+            )
+            if self.augment.handle_symmetry and self.data.category == "mug":
+                hidden = Symmetry.from_nocs_class(NOCS_MUG_ID, 0).discretised(self.sym_steps)
+                hid = torch.as_tensor(hidden, dtype=sym.dtype)
+                sym = cut_view_symmetry(d.pool, d.R, d.t, d.s, d.size, sym, kept, hid)
         if self.rotation_augment:
             # Rotating the whole camera frame leaves the canonical targets unchanged.
             rot = random_rotations(len(idx), generator, dtype=points.dtype)
@@ -380,7 +392,7 @@ class FieldStage:
             queries = queries @ rot.transpose(1, 2)
         share = self.batch_size // world_size
         sl = slice(rank * share, (rank + 1) * share)
-        sym = d.sym_rotations if d.sym_rotations.shape[0] == 1 else d.sym_rotations[sl]
+        sym = sym if sym.shape[0] == 1 else sym[sl]
         out = {
             "points": points[sl].contiguous().to(self.device),
             "queries": queries[sl].contiguous().to(self.device),
