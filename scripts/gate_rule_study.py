@@ -18,8 +18,8 @@ from pathlib import Path
 
 import torch
 
-from pipspose.training.sampler_stage import load_sampler
 from pipspose.training.data import load_training_set
+from pipspose.training.sampler_stage import load_sampler
 
 
 def study(run: Path, data: Path, category: str, batch: int = 8) -> dict[str, float]:

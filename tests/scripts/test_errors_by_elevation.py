@@ -55,5 +55,29 @@ def test_band_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path.write_text(json.dumps({"objects": objs}))
     assert ebe.main([str(path), "--split", "s"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert "| mug | [-90, -10) | 2 | 0.50 | 1 | 0.255 |" in lines
-    assert "| mug | [10, 60) | 1 | 1.00 | 0 | 0.010 |" in lines
+    assert "| mug | [-90, -10) | 2 | 0.50 | 1 | 0.0 | 0.255 |" in lines
+    assert "| mug | [10, 60) | 1 | 1.00 | 0 | 0.0 | 0.010 |" in lines
+
+
+def test_handle_table_reads_each_frames_flag_and_scores_hidden_as_symmetric(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    G = pose_at(30.0)
+    turned = G.copy()
+    turned[:3, :3] = G[:3, :3] @ np.diag([-1.0, 1.0, -1.0])  # half-turn about y
+    turned[:3, 3] += (0.0, 0.0, 0.08)  # 8 cm off
+    objs = []
+    for k, (hv, P) in enumerate(((1, turned), (0, turned), (0, G))):
+        frame = tmp_path / f"{k:04d}"
+        frame.with_name(frame.name + "_gt.json").write_text(
+            json.dumps({"inst_ids": [3], "gt_handle_visibility": [hv]})
+        )
+        objs.append({"split": "test_noise", "category": "mug", "source": f"{frame}#inst3",
+                     "M_gt": G.tolist(), "M_pred": P.tolist(), "coord_rms": 0.1 * k})  # fmt: skip
+    path = tmp_path / "eval.json"
+    path.write_text(json.dumps({"objects": objs}))
+    assert ebe.main([str(path), "--by", "handle"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert "| mug | test_noise, visible | 1 | 0.00 | 1 | 8.0 | 0.000 |" in lines
+    # hidden: the half-turn about y costs no rotation, the 8 cm still count
+    assert "| mug | test_noise, hidden | 2 | 0.50 | 0 | 4.0 | 0.150 |" in lines

@@ -13,7 +13,10 @@ the ``N`` the field reads). Every step draws a fresh cloud from it:
 3. **resampling**: ``N`` of the kept points at random (with replacement when fewer are
    left), so a point set is never seen twice.
 
-Everything is a pure function of the step's generator. Shapes: pool ``(B, P, 3)``,
+:func:`augment_clouds_indexed` also returns which pool point each output point is, so
+the stage can tell whether a mug's cut view kept its handle
+(:mod:`pipspose.training.handle_cut`). Everything is a pure function of the step's
+generator. Shapes: pool ``(B, P, 3)``,
 output ``(B, N, 3)``, camera frame, metres.
 """
 
