@@ -33,7 +33,7 @@ def test_nested_settings_of_every_type() -> None:
     assert cfg.field.channels == (8, 16, 16, 32) and cfg.rotation_augment is True
     assert cfg.teacher.grad_clip is None
     # everything else is the preset's, and the result still round-trips
-    assert cfg.replace(rotation_augment=False).teacher.max_steps == 4000
+    assert cfg.replace(rotation_augment=False).teacher.max_steps == 8000
     assert RunConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
 
 

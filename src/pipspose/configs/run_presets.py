@@ -359,7 +359,9 @@ _CPU = RunConfig(
     batch_size=8,
     sampler_batch=8,
     sampler_warmup=75,
-    teacher=_cosine(4000, 500),
+    # 8000 teacher steps (session 15): 5deg5cm on fresh data 0.47 -> 0.54 (laptop) and
+    # 0.33 -> 0.44 (mug) over 4000, validation curves flat after 6000-7000 (docs/results.md)
+    teacher=_cosine(8000, 500),
     sampler_train=_trainer(300, 20, 100),
     student=_cosine(2000, 500),
 )
@@ -374,8 +376,10 @@ SYNTH_PRESET = {
 #: Named presets. ``tiny``: ``train all`` on the tiny synthetic data in <= 15 min on a
 #: 2-core CPU (one category, measured in docs/performance.md); ``small``: the same data,
 #: group I and more steps (about half an hour of ``train all`` here, and it learns pose);
-#: ``cpu``: ``small`` with students trained to the teacher's accuracy (2000 steps), the
-#: CPU reference run: ``train all`` ~36 CPU-minutes, the main comparison ~1.6 CPU-hours;
+#: ``cpu``: the CPU reference run and the shipped ``pretrained`` model (the ``vn`` field,
+#: the augmented recipe above, 8000 teacher / 300 sampler / 2000 student steps on the
+#: ``cpu`` synthetic data: about 2 CPU-hours of ``train all`` per category: teachers
+#: 104-113 CPU-min measured beside other jobs, pseudo GT + sampler + student 16);
 #: ``medium``: 3 categories at N = 512 with the ``cpu`` field preset (~20 CPU-hours of
 #: ``train all``, measured; GPU or a long CPU run); ``paper``: the paper's sizes
 #: (N = 1024, 4096 teacher queries, h = 8, rho = 0.1, omega = 0.5 on the
@@ -391,9 +395,7 @@ RUN_PRESETS: dict[str, RunConfig] = {
     # trace at 0.79 x the median, vs 0.50 for tiny's), so omega 0.5 marked 2.6 % of the
     # voxels and PIPS-S fell back on all 120 objects; 0.8 gives tiny's ~25 %.
     "small": _SMALL,
-    # small with 2000 student steps. At 1000 steps every student is undertrained (dense
-    # random 52 deg median vs its teacher's 22 deg, 3 seeds), which confounds the sampling
-    # comparison; at 2000 the dense student reached 19 deg (seed 0, docs/history.md).
+    # Rebuilt in sessions 12-15 (issue 18; docs/decisions.md, "The field that estimates").
     # Until session 5 "cpu" held what is now "medium": measured at ~20 CPU-hours of
     # ``train all`` on this machine, not the "few hours" a CPU preset promises.
     "cpu": _CPU,
