@@ -379,7 +379,7 @@ SYNTH_PRESET = {
 #: ``cpu``: the CPU reference run and the shipped ``pretrained`` model (the ``vn`` field,
 #: the augmented recipe above, 8000 teacher / 300 sampler / 2000 student steps on the
 #: ``cpu`` synthetic data: about 2 CPU-hours of ``train all`` per category: teachers
-#: 104-113 CPU-min measured beside other jobs, pseudo GT + sampler + student 16);
+#: 98-113 CPU-min measured beside other jobs, pseudo GT + sampler + student 16);
 #: ``medium``: 3 categories at N = 512 with the ``cpu`` field preset (~20 CPU-hours of
 #: ``train all``, measured; GPU or a long CPU run); ``paper``: the paper's sizes
 #: (N = 1024, 4096 teacher queries, h = 8, rho = 0.1, omega = 0.5 on the
