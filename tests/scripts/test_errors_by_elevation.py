@@ -42,6 +42,15 @@ def test_flip_and_axis_errors() -> None:
     assert ebe.rotation_error_deg(flip, G, axis_only=True) == pytest.approx(0.0, abs=1e-6)
 
 
+def table_lines(tmp_path: Path, capsys: pytest.CaptureFixture[str], objs: list[dict],
+                *args: str) -> list[str]:  # fmt: skip
+    """The script's table for these objects, one string per line."""
+    path = tmp_path / "eval.json"
+    path.write_text(json.dumps({"objects": objs}))
+    assert ebe.main([str(path), *args]) == 0
+    return capsys.readouterr().out.splitlines()
+
+
 def test_band_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     objs = []
     for elev, ok in ((-15.0, False), (-12.0, True), (30.0, True)):
@@ -51,10 +60,7 @@ def test_band_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
             P[:3, :3] = G[:3, :3] @ np.diag([-1.0, 1.0, -1.0])
         objs.append({"split": "s", "category": "mug", "M_gt": G.tolist(), "M_pred": P.tolist(),
                      "coord_rms": 0.5 if not ok else 0.01})  # fmt: skip
-    path = tmp_path / "eval.json"
-    path.write_text(json.dumps({"objects": objs}))
-    assert ebe.main([str(path), "--split", "s"]) == 0
-    lines = capsys.readouterr().out.splitlines()
+    lines = table_lines(tmp_path, capsys, objs, "--split", "s")
     assert "| mug | [-90, -10) | 2 | 0.50 | 1 | 0.0 | 0.255 |" in lines
     assert "| mug | [10, 60) | 1 | 1.00 | 0 | 0.0 | 0.010 |" in lines
 
@@ -74,10 +80,7 @@ def test_handle_table_reads_each_frames_flag_and_scores_hidden_as_symmetric(
         )
         objs.append({"split": "test_noise", "category": "mug", "source": f"{frame}#inst3",
                      "M_gt": G.tolist(), "M_pred": P.tolist(), "coord_rms": 0.1 * k})  # fmt: skip
-    path = tmp_path / "eval.json"
-    path.write_text(json.dumps({"objects": objs}))
-    assert ebe.main([str(path), "--by", "handle"]) == 0
-    lines = capsys.readouterr().out.splitlines()
+    lines = table_lines(tmp_path, capsys, objs, "--by", "handle")
     assert "| mug | test_noise, visible | 1 | 0.00 | 1 | 8.0 | 0.000 |" in lines
     # hidden: the half-turn about y costs no rotation, the 8 cm still count
     assert "| mug | test_noise, hidden | 2 | 0.50 | 0 | 4.0 | 0.150 |" in lines
