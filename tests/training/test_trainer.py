@@ -51,6 +51,18 @@ def test_resume_gives_the_same_result(tmp_path):
     assert steps == sorted(set(steps))  # no duplicated rows after resume
 
 
+def test_resumed_log_continues_the_stages_cpu_time(tmp_path):
+    train(ToyStage(), _cfg(max_steps=10), tmp_path)
+    before = float(load_checkpoint(tmp_path / "toy" / "checkpoint.pt").extra["cpu_s"])
+    train(ToyStage(), _cfg(), tmp_path)
+    rows = [r for r in csv.DictReader((tmp_path / "toy" / "log.csv").open())]
+    cpu = [(int(r["step"]), float(r["value"])) for r in rows if r["name"] == "cpu_s"]
+    assert [s for s, _ in cpu] == sorted(s for s, _ in cpu)
+    values = [v for _, v in cpu]
+    assert values == sorted(values)  # no restart at the resume (step 10 -> 12)
+    assert min(v for s, v in cpu if s > 10) >= before > 0
+
+
 def test_kill_9_halfway_then_rerun_is_identical(tmp_path):
     script = textwrap.dedent(
         f"""

@@ -142,7 +142,7 @@ def train(
     model = stage.build_model().to(info.device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     ema = WeightAverage(model, cfg.ema_decay) if cfg.ema_decay > 0 else None
-    start = 0
+    start, cpu_before = 0, 0.0
     if ckpt_path.exists():
         ck = load_checkpoint(ckpt_path, expected_config=full_config, ignore_keys=ignore)
         raw = ck.extra.get(RAW_WEIGHTS_KEY)
@@ -158,6 +158,7 @@ def train(
         if ck.rng is not None:
             restore_rng_state(ck.rng)
         start = ck.step
+        cpu_before = float(ck.extra.get("cpu_s", 0.0))
         if info.is_main:
             log.info("%s: resuming from %s at step %d", stage.name, ckpt_path, start)
     ddp_model = wrap_model(model, info)
@@ -165,7 +166,8 @@ def train(
 
     def checkpoint(step: int, losses: dict[str, float]) -> None:
         if info.is_main:
-            extra: dict[str, Any] = {"losses": losses}
+            # the stage's process CPU so far, so that a resumed log.csv's cpu_s continues
+            extra: dict[str, Any] = {"losses": losses, "cpu_s": cpu_s()}
             weights = unwrap_model(model).state_dict()
             if ema is not None:  # inference loads `model`: the average
                 extra[RAW_WEIGHTS_KEY] = weights
@@ -184,6 +186,10 @@ def train(
 
     t0 = time.perf_counter()
     cpu0 = time.process_time()
+
+    def cpu_s() -> float:
+        return cpu_before + time.process_time() - cpu0
+
     last_ckpt_t = t0
     validate = getattr(stage, "validate", None)
     last: dict[str, float] = {}
@@ -235,7 +241,7 @@ def train(
                 last = {k: float(all_reduce_mean(v.detach(), info)) for k, v in losses.items()}
                 last["steps_per_s"] = (done - start) / max(time.perf_counter() - t0, 1e-9)
                 last["lr"] = cfg.lr_at(step)
-                last["cpu_s"] = time.process_time() - cpu0
+                last["cpu_s"] = cpu_s()
                 if logger is not None:
                     logger.write(done, last)
                 if on_step is not None:
@@ -254,7 +260,7 @@ def train(
                 ddp_model.train()
                 row = {f"val/{k}": float(v) for k, v in vals_v.items()}
                 row.update({f"val_raw/{k}": float(v) for k, v in raw_v.items()})
-                row["cpu_s"] = time.process_time() - cpu0
+                row["cpu_s"] = cpu_s()
                 if logger is not None:
                     logger.write(done, row)
                 if info.is_main:
