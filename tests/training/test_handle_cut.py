@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from pipspose.configs import field_preset
-from pipspose.configs.run_presets import run_preset
+from pipspose.configs.run_presets import RunConfig, run_preset
 from pipspose.data.synthetic.shapes import PART_HANDLE, make_shape, sample_params
 from pipspose.geometry.rotations import random_rotations
 from pipspose.geometry.symmetry import NOCS_MUG_ID, Symmetry
@@ -87,9 +87,10 @@ def test_indexed_augment_draws_the_same_cloud() -> None:
 
 def test_run_config_switch_reaches_the_augment_and_is_off_by_default() -> None:
     cfg = run_preset("cpu")
-    assert cfg.augment() is not None and not cfg.augment().handle_symmetry
-    on = cfg.replace(handle_symmetry=True).augment()
-    assert on is not None and on.handle_symmetry
+    assert not RunConfig().handle_symmetry and not run_preset("tiny").handle_symmetry
+    for flag in (False, True):
+        aug = cfg.replace(handle_symmetry=flag).augment()
+        assert aug is not None and aug.handle_symmetry is flag
 
 
 def test_stage_batch_gives_cut_mugs_the_hidden_handle_rows(mini_data: Path) -> None:

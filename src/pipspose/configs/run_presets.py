@@ -346,6 +346,9 @@ _CPU = RunConfig(
     occlusion_prob=0.6,
     min_visible=0.08,
     depth_noise=0.008,
+    # mugs: a cut view that lost its handle trains as symmetric (session 15: validation
+    # 5deg5cm 0.44 -> 0.54 for the mug, paired run; a no-op for other categories)
+    handle_symmetry=True,
     query_mix=(0.5, 0.25),
     dense_near_sigma=0.05,
     input_scale="diagonal",
