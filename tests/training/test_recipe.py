@@ -82,9 +82,10 @@ def test_bad_recipe_settings_are_refused(pooled: TrainingSet, mini_data: Path) -
 def test_cpu_preset_round_trips_and_old_configs_read_as_before() -> None:
     cfg = run_preset("cpu")
     assert RunConfig.from_dict(cfg.to_dict()) == cfg
-    assert cfg.augment() == CloudAugment(0.6, 0.08, 0.008)
+    assert cfg.augment() == CloudAugment(0.6, 0.08, 0.008, handle_symmetry=True)
     old = run_preset("tiny").to_dict()
-    for k in ("pool_points", "query_mix", "input_scale", "coord_weight", "val_data"):
+    for k in ("pool_points", "query_mix", "input_scale", "coord_weight", "val_data",
+              "handle_symmetry"):  # fmt: skip
         old.pop(k)
     assert RunConfig.from_dict(old) == run_preset("tiny")  # defaults = the old behaviour
     # a field config written before input_scale existed is the same config
