@@ -6,8 +6,9 @@ yaw. The training targets follow the frame's flag; but a cut-out
 (:mod:`pipspose.training.augment`) often removes the handle from a view whose flag says
 "visible", and the plain loss then asks the field for one yaw among many that look the
 same. The least-squares answer to that is the *mean* over the possible yaws, coordinates
-pulled towards the axis, which the similarity fit turns into a wrong scale and centre
-(measured: docs/results.md, "Why mug occlusion fails").
+pulled towards the axis (docs/results.md, "Why mug occlusion fails": the paired run
+with this option gains in rotation and occlusion `coord_rms`, not in the hidden-handle
+views' translation).
 
 Here, per training view: which pool points lie on the handle (outside the body's
 cylinder, in canonical coordinates), and whether enough of them survive the cut. A view
@@ -17,8 +18,8 @@ The handle test needs no mesh: the canonical box of a mug with its handle along 
 axis is ``2 r + handle`` wide in x and ``2 r`` deep in z (r: the body's largest radius),
 so the axis sits ``r`` in from the box side opposite the handle, and a point is on the
 handle when it lies farther than ``(1 + margin) r`` from that axis. The side comes from
-the body's widest points in z, which lie on the axis (``+x`` when the view shows none). Shapes: ``(B, P, 3)`` canonical points, ``(B, 3)`` extents
-over the diagonal.
+the body's widest points in z, which lie on the axis (``+x`` when the view shows none).
+Shapes: ``(B, P, 3)`` canonical points, ``(B, 3)`` extents over the diagonal.
 """
 
 from __future__ import annotations

@@ -251,6 +251,12 @@ class FieldStage:
     sym_steps: int = DEFAULT_SYM_STEPS
 
     def __post_init__(self) -> None:
+        # the hidden-handle symmetry rotations, once: only mugs with handle_symmetry use them
+        self._hidden_handle: torch.Tensor | None = None
+        if self.augment is not None and self.augment.handle_symmetry:
+            if self.data.category == "mug":
+                rot = Symmetry.from_nocs_class(NOCS_MUG_ID, 0).discretised(self.sym_steps)
+                self._hidden_handle = torch.as_tensor(rot, dtype=self.data.sym_rotations.dtype)
         if self.augment is not None and self.data.pool is None:
             raise InputError("augment needs a training set with a point pool (pool_points > N)")
         near, inside = (float(v) for v in self.query_mix)
@@ -381,10 +387,10 @@ class FieldStage:
             points, kept = augment_clouds_indexed(
                 d.pool, self.data.num_points, generator, self.augment
             )
-            if self.augment.handle_symmetry and self.data.category == "mug":
-                hidden = Symmetry.from_nocs_class(NOCS_MUG_ID, 0).discretised(self.sym_steps)
-                hid = torch.as_tensor(hidden, dtype=sym.dtype)
-                sym = cut_view_symmetry(d.pool, d.R, d.t, d.s, d.size, sym, kept, hid)
+            if self._hidden_handle is not None:
+                sym = cut_view_symmetry(
+                    d.pool, d.R, d.t, d.s, d.size, sym, kept, self._hidden_handle
+                )
         if self.rotation_augment:
             # Rotating the whole camera frame leaves the canonical targets unchanged.
             rot = random_rotations(len(idx), generator, dtype=points.dtype)
