@@ -212,6 +212,9 @@ def test_cli_errors_exit_2(tmp_path, capsys) -> None:
     argv = ["experiment", "main", "--test-frames", "0", "--work", str(tmp_path)]
     assert cli_main(argv) == 2
     assert "test frames must be an int >= 1, got 0" in capsys.readouterr().err
+    argv = ["experiment", "main", "--teacher-seed", "-1", "--work", str(tmp_path)]
+    assert cli_main(argv) == 2
+    assert "--teacher-seed must be >= 0, got -1" in capsys.readouterr().err
     with pytest.raises(SystemExit) as e:
         cli_main(["experiment", "nosuch"])
     assert e.value.code == 2
@@ -284,3 +287,17 @@ def test_experiment_end_to_end(work: Path, name: str, key: str, expect: set) -> 
     assert expect <= {r[key] for r in rows}
     md = (out / f"{name}.md").read_text()
     assert "verdict" in md and f"pipspose experiment {name}" in md
+
+
+def test_command_line_names_the_teacher_seed() -> None:
+    import argparse
+
+    from pipspose.commands.experiment_cmd import _command_line
+
+    args = argparse.Namespace(name="main", preset="cpu", seeds=3, max_steps=None, device="cpu",
+                              category=["laptop"], skip=None, test_frames=None,
+                              teacher_seed=0, work=None, out=Path("docs/results"))  # fmt: skip
+    line = _command_line(args)
+    assert (
+        line == "pipspose experiment main --preset cpu --seeds 3 --category laptop --teacher-seed 0"
+    )

@@ -106,6 +106,39 @@ def test_train_variant_shares_stages(tmp_path: Path, monkeypatch: pytest.MonkeyP
     assert ("teacher", "s0", "student") in calls and ("all", "s0-h=4", "student") in calls
 
 
+def test_teacher_seed_links_one_teacher_into_every_seed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    calls: list = []
+    monkeypatch.setattr("pipspose.runs.train.run_training", _fake_training(calls))
+    ctx = ExperimentContext("t", "tiny", [0, 1], tmp_path / "out", tmp_path / "work",
+                            teacher_seed=0)  # fmt: skip
+    run1, _, _ = common.train_variant(ctx, tmp_path, 1, "full")
+    t1 = run1 / "laptop" / "teacher"
+    assert (t1 / "checkpoint.pt").read_bytes() == b"s0/teacher"  # seed 0's, not s1's
+    assert json.loads((t1 / common.SHARED_TEACHER).read_text())["seed"] == 0
+    assert ("teacher", "s0", "student") in calls  # trained (or resumed) there first
+    # the seed's sampler and student are its own; a variant inherits the shared teacher
+    assert (run1 / "laptop" / "sampler" / "checkpoint.pt").read_bytes() == b"s1/sampler"
+    run4, _, _ = common.train_variant(ctx, tmp_path, 1, "h=4", h=4)
+    assert (run4 / "laptop" / "teacher" / "checkpoint.pt").read_bytes() == b"s0/teacher"
+    # the source seed keeps its own teacher, with no record
+    run0, _, _ = common.train_variant(ctx, tmp_path, 0, "full")
+    assert not (run0 / "laptop" / "teacher" / common.SHARED_TEACHER).exists()
+    # a call that wants each seed's own teacher refuses the shared one, and vice versa
+    own = _ctx(tmp_path, seeds=(0, 1))
+    with pytest.raises(InputError, match="seed 0's teacher"):
+        common.train_variant(own, tmp_path, 1, "full")
+    common.train_variant(own, tmp_path, 2, "full")  # s2 trains its own
+    with pytest.raises(InputError, match="its own teacher"):
+        common.train_variant(ctx, tmp_path, 2, "full")
+    with pytest.raises(InputError, match="teacher_seed"):
+        ExperimentContext("t", "tiny", [0], tmp_path, tmp_path, teacher_seed=-1)
+    page = write_tables(ctx, [{"method": "a", "x": 1.0}], [("method", "m"), ("x", "x")],
+                        title="T", verdict="v")  # fmt: skip
+    assert "one teacher (seed 0's) shared by every seed" in page.md_path.read_text()
+
+
 def test_train_stats_reads_summary(tmp_path: Path) -> None:
     rows = [
         {"category": "laptop", "stage": "teacher", "wall_s": 2.0},

@@ -120,3 +120,19 @@ def test_stage_batch_gives_cut_mugs_the_hidden_handle_rows(mini_data: Path) -> N
     assert seen_lost and seen_kept and changed  # some cuts remove the handle, not all
     assert "handle_symmetry" in on.config_dict()["augment"]
     assert "handle_symmetry" not in off.config_dict()["augment"]  # old runs still resume
+
+
+def test_handle_symmetry_leaves_other_categories_config_unchanged(mini_data: Path) -> None:
+    """The option is a no-op for a laptop, so its stage config (what a resume checks)
+    is the one of a run without it: laptop teachers made before it was on still resume."""
+    vn = field_preset("tiny", backbone="vn", channels=(8, 8, 16), neighbors=6,
+                      prop_channels=(16,), head_hidden=(32,))  # fmt: skip
+    laptops = load_training_set(
+        mini_data, "train", "laptop", 96, torch.Generator().manual_seed(0), pool_points=192
+    )
+    on = TeacherStage(laptops, vn, batch_size=4, num_queries=16,
+                      augment=CloudAugment(1.0, 0.05, 0.0, handle_symmetry=True))  # fmt: skip
+    off = TeacherStage(laptops, vn, batch_size=4, num_queries=16,
+                       augment=CloudAugment(1.0, 0.05, 0.0))  # fmt: skip
+    assert on.config_dict() == off.config_dict()
+    assert on._hidden_handle is None

@@ -52,6 +52,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "row not trained for every seed (perturbation: 'train', the retrained students); "
         "the page names it",
     )  # fmt: skip
+    p.add_argument(
+        "--teacher-seed", type=int, default=None, metavar="S",
+        help="every seed uses seed S's teacher (trained once): the seeds then vary the "
+        "pseudo ground truth, sampler and students only (the teacher is the costly stage "
+        "of the cpu preset); default: a teacher per seed",
+    )  # fmt: skip
     p.set_defaults(func=_main)
 
 
@@ -61,6 +67,8 @@ def _main(args: argparse.Namespace) -> int:
 
     if args.seeds < 1:
         raise InputError(f"--seeds must be >= 1, got {args.seeds}")
+    if args.teacher_seed is not None and args.teacher_seed < 0:
+        raise InputError(f"--teacher-seed must be >= 0, got {args.teacher_seed}")
     if args.max_steps is not None and args.max_steps < 1:
         raise InputError(f"--max-steps must be >= 1, got {args.max_steps}")
     if args.skip and args.name not in _SKIPPABLE:
@@ -79,6 +87,7 @@ def _main(args: argparse.Namespace) -> int:
         command=_command_line(args),
         skip=tuple(args.skip or ()),
         test_frames=args.test_frames,
+        teacher_seed=args.teacher_seed,
     )
     res = fn(ctx)
     print(f"{res.name}: {res.verdict}")
@@ -101,6 +110,8 @@ def _command_line(args: argparse.Namespace) -> str:
         parts += ["--skip", r]
     if args.test_frames is not None:
         parts += ["--test-frames", str(args.test_frames)]
+    if args.teacher_seed is not None:
+        parts += ["--teacher-seed", str(args.teacher_seed)]
     if args.work is not None:
         parts += ["--work", str(args.work)]
     if args.out != Path("docs/results"):

@@ -77,6 +77,7 @@ __all__ = [
     "run_variants",
     "save_figure",
     "seed_mean",
+    "link_shared_teacher",
     "split_summary",
     "stage_wall_s",
     "train_stats",
@@ -223,6 +224,61 @@ def _same(a: RunConfig, b: RunConfig, keys: Sequence[str]) -> bool:
     return all(da[k] == db[k] for k in keys)
 
 
+#: Written into a teacher folder linked from another seed's run (``--teacher-seed``).
+SHARED_TEACHER = "shared_from.json"
+
+
+def _shared_from(teacher_dir: Path) -> int | None:
+    """The seed whose teacher ``teacher_dir`` holds when it was linked in, else None."""
+    path = teacher_dir / SHARED_TEACHER
+    if not path.is_file():
+        return None
+    try:
+        return int(json.loads(path.read_text())["seed"])
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise DataFormatError(path, f"unreadable shared-teacher record ({err})") from None
+
+
+def link_shared_teacher(ctx: ExperimentContext, data: Path, seed: int, cfg: RunConfig) -> None:
+    """Make ``runs/s<seed>`` use the teacher of ``ctx.teacher_seed`` (``--teacher-seed``).
+
+    The source seed's teacher is trained first if needed, then hard-linked into each
+    category of ``runs/s<seed>`` with a ``shared_from.json`` naming its seed. A run
+    folder whose teacher is not the one this call asks for (its own, or another seed's)
+    is an :class:`InputError`, so one page never mixes the two; nothing is moved.
+    """
+    want = None if ctx.teacher_seed in (None, seed) else ctx.teacher_seed  # None: its own
+    base_dir = ctx.work_dir / "runs" / f"s{seed}"
+    for cat in cfg.categories:
+        t_dir = base_dir / cat / "teacher"
+        if not t_dir.is_dir():
+            continue
+        have = _shared_from(t_dir)
+        if have != want:
+            own = "its own teacher" if have is None else f"seed {have}'s teacher"
+            asked = "its own" if want is None else f"seed {want}'s (--teacher-seed)"
+            raise InputError(
+                f"{t_dir} holds {own}, this call asks for {asked}: rerun with the "
+                f"--teacher-seed it was made with, or use another --work"
+            )
+    if want is None:
+        return
+    src = base_config(ctx, data, want, cfg.fmt).replace(categories=cfg.categories)
+    src_dir = ctx.work_dir / "runs" / f"s{want}"
+    _retire_if_stale(src_dir, src)
+    run_train.run_training(src, "teacher", src_dir, ctx.device, ctx.progress)
+    for cat in cfg.categories:
+        t_dir = base_dir / cat / "teacher"
+        if t_dir.is_dir():
+            continue
+        tmp = t_dir.with_name("teacher.linking")
+        shutil.rmtree(tmp, ignore_errors=True)  # a link interrupted before
+        tmp.parent.mkdir(parents=True, exist_ok=True)
+        _link_tree(src_dir / cat / "teacher", tmp)
+        atomic_write_json(tmp / SHARED_TEACHER, {"seed": want, "from": str(src_dir / cat)})
+        tmp.rename(t_dir)
+
+
 def train_variant(
     ctx: ExperimentContext, data: Path, seed: int, label: str, **run_overrides: Any
 ) -> tuple[Path, str, float]:
@@ -233,7 +289,8 @@ def train_variant(
     the student's strategy, uncertainty or backbone train into the base run folder
     ``runs/s<seed>`` (sharing its teacher and sampler); other variants get
     ``runs/s<seed>-<label>`` with the base run's finished teacher (and sampler, when
-    the sampler settings are unchanged) linked in.
+    the sampler settings are unchanged) linked in. With ``ctx.teacher_seed`` the base
+    run's teacher is that seed's (:func:`link_shared_teacher`).
 
     Returns:
         ``(run_dir, student_stage_name, wall_s)``: ``wall_s`` is the recorded training
@@ -245,6 +302,7 @@ def train_variant(
     if ctx.max_steps is not None:
         cfg = cfg.with_max_steps(int(ctx.max_steps))
     base_dir = ctx.work_dir / "runs" / f"s{seed}"
+    link_shared_teacher(ctx, data, seed, base)
     db, dc = base.to_dict(), cfg.to_dict()
     only_student = all(k in _STUDENT_SWITCHES for k in db if db[k] != dc[k])
     run_dir = base_dir if only_student else ctx.work_dir / "runs" / f"s{seed}-{_slug(label)}"

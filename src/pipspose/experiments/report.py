@@ -162,7 +162,12 @@ def write_tables(
         f"- command: `{ctx.command or 'pipspose experiment ' + ctx.name}`",
         f"- preset: {ctx.preset}; seeds: {list(ctx.seeds)}"
         + (f"; every stage capped at {ctx.max_steps} steps" if ctx.max_steps else "")
-        + (f"; {ctx.test_frames} frames in every test split" if ctx.test_frames else ""),
+        + (f"; {ctx.test_frames} frames in every test split" if ctx.test_frames else "")
+        + (
+            f"; one teacher (seed {ctx.teacher_seed}'s) shared by every seed"
+            if ctx.teacher_seed is not None
+            else ""
+        ),
         f"- machine: {machine_string()}",
         *_threads_line(ctx),
         f"- wall time: {wall:.0f} s (including reused training)",

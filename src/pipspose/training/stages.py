@@ -306,7 +306,9 @@ class FieldStage:
         out: dict[str, Any] = {}
         if self.augment is not None:
             aug = dataclasses.asdict(self.augment)
-            if not aug["handle_symmetry"]:  # added later: absent when off (old runs resume)
+            # added later: absent when it does nothing (off, or not a mug), so old runs
+            # and the bottle / laptop teachers made before it was on still resume
+            if self._hidden_handle is None:
                 del aug["handle_symmetry"]
             out["augment"] = aug
         if tuple(self.query_mix) != (0.0, 0.0):
