@@ -11,7 +11,12 @@ import torch
 from pipspose.errors import DataFormatError
 from pipspose.testing.toy_stage import ToyStage
 from pipspose.training.checkpoint import load_checkpoint
-from pipspose.training.trainer import TrainerConfig, TrainingDivergedError, train
+from pipspose.training.trainer import (
+    TrainerConfig,
+    TrainingDivergedError,
+    list_snapshots,
+    train,
+)
 
 
 def _cfg(**kw):
@@ -61,6 +66,25 @@ def test_resumed_log_continues_the_stages_cpu_time(tmp_path):
     values = [v for _, v in cpu]
     assert values == sorted(values)  # no restart at the resume (step 10 -> 12)
     assert min(v for s, v in cpu if s > 10) >= before > 0
+
+
+def test_snapshots_hold_the_weights_of_their_step(tmp_path):
+    """Snapshots every 5 steps (and at the end) equal a run stopped at that step; a
+    resumed run adds the later ones; each carries its CPU time so far."""
+    train(ToyStage(), _cfg(max_steps=12, snapshot_every=5), tmp_path / "a")
+    snaps = list_snapshots(tmp_path / "a" / "toy")
+    assert [s for s, _ in snaps] == [5, 10, 12]
+    short = train(ToyStage(), _cfg(max_steps=10), tmp_path / "b")
+    ck = load_checkpoint(snaps[1][1])
+    assert ck.step == 10 and ck.optimizer is None and ck.rng is None
+    got = torch.cat([v.flatten() for v in ck.model.values()])
+    assert torch.equal(got, _weights(short.model))
+    cpu = [float(load_checkpoint(p).extra["cpu_s"]) for _, p in snaps]
+    assert cpu == sorted(cpu) and cpu[0] > 0
+    train(ToyStage(), _cfg(max_steps=20, snapshot_every=5), tmp_path / "a")  # resume
+    assert [s for s, _ in list_snapshots(tmp_path / "a" / "toy")] == [5, 10, 12, 15, 20]
+    with pytest.raises(Exception, match="snapshot_every"):
+        TrainerConfig(snapshot_every=-1)
 
 
 def test_kill_9_halfway_then_rerun_is_identical(tmp_path):

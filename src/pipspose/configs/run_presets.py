@@ -319,9 +319,10 @@ _SMALL = _TINY.replace(
 )
 
 
-def _cosine(steps: int, val_every: int = 0) -> TrainerConfig:
+def _cosine(steps: int, val_every: int = 0, snapshot_every: int = 0) -> TrainerConfig:
     return TrainerConfig(
         max_steps=steps,
+        snapshot_every=snapshot_every,
         lr=1e-3,
         lr_schedule="cosine",
         warmup_steps=50,
@@ -366,7 +367,9 @@ _CPU = RunConfig(
     # 0.33 -> 0.44 (mug) over 4000, validation curves flat after 6000-7000 (docs/results.md)
     teacher=_cosine(8000, 500),
     sampler_train=_trainer(300, 20, 100),
-    student=_cosine(2000, 500),
+    # snapshots every 500 student steps: the main comparison's accuracy at equal student
+    # CPU time and the CPU each student needs to reach the dense one's accuracy
+    student=_cosine(2000, 500, snapshot_every=500),
 )
 
 #: Synthetic data preset of each run preset (tiny data for the tiny runs, the full

@@ -54,15 +54,23 @@ class TrainerConfig(ConfigMixin):
     loads), the raw weights are kept for resuming, and validation logs both
     (``val/...`` the average, ``val_raw/...`` the raw weights)."""
 
-    LATER_KEYS = {"ema_decay": 0.0}
+    snapshot_every: int = 0
+    """Also keep the inference weights every this many steps as
+    ``<stage>/snapshots/step_<NNNNNN>.pt`` (a checkpoint without optimiser or RNG state,
+    with the stage's process CPU seconds so far in ``extra["cpu_s"]``): what a learning
+    curve at test time, or accuracy at equal training time, is read from (0: none)."""
+
+    LATER_KEYS = {"ema_decay": 0.0, "snapshot_every": 0}
 
     def __post_init__(self) -> None:
         if self.lr_schedule not in ("constant", "cosine"):
             raise InputError(
                 f"lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}"
             )
-        if self.warmup_steps < 0 or self.ckpt_every_s < 0 or self.val_every < 0:
-            raise InputError("warmup_steps, ckpt_every_s and val_every must be >= 0")
+        if min(self.warmup_steps, self.ckpt_every_s, self.val_every, self.snapshot_every) < 0:
+            raise InputError(
+                "warmup_steps, ckpt_every_s, val_every and snapshot_every must be >= 0"
+            )
         if not 0 <= self.ema_decay < 1:
             raise InputError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
 

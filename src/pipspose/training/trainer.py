@@ -184,6 +184,17 @@ def train(
             )
         barrier(info)
 
+    def snapshot(step: int) -> None:
+        if info.is_main:
+            weights = (ema.model if ema is not None else unwrap_model(model)).state_dict()
+            save_checkpoint(
+                snapshot_path(folder, step),
+                model=weights,
+                step=step,
+                config=full_config,
+                extra={"cpu_s": cpu_s()},
+            )
+
     t0 = time.perf_counter()
     cpu0 = time.process_time()
 
@@ -273,6 +284,10 @@ def train(
                 and cfg.ckpt_every_s > 0
                 and now - last_ckpt_t >= cfg.ckpt_every_s
             )
+            if cfg.snapshot_every > 0 and (
+                done % cfg.snapshot_every == 0 or done == cfg.max_steps
+            ):
+                snapshot(done)
             if done % cfg.ckpt_every == 0 or done == cfg.max_steps or timed:
                 checkpoint(done, last)
                 last_ckpt_t = time.perf_counter()
@@ -288,6 +303,25 @@ def train(
         wall_s=time.perf_counter() - t0,
         checkpoint=ckpt_path if ckpt_path.exists() else None,
     )
+
+
+def snapshot_path(stage_dir: str | Path, step: int) -> Path:
+    """``<stage_dir>/snapshots/step_<step:06d>.pt`` (:attr:`TrainerConfig.snapshot_every`).
+
+    >>> snapshot_path("RUN/mug/student", 500).as_posix()
+    'RUN/mug/student/snapshots/step_000500.pt'
+    """
+    return Path(stage_dir) / "snapshots" / f"step_{int(step):06d}.pt"
+
+
+def list_snapshots(stage_dir: str | Path) -> list[tuple[int, Path]]:
+    """``(step, path)`` of every snapshot of a stage folder, by step."""
+    found = []
+    for p in (Path(stage_dir) / "snapshots").glob("step_*.pt"):
+        tail = p.stem[5:]
+        if tail.isdigit():
+            found.append((int(tail), p))
+    return sorted(found)
 
 
 #: Checkpoint ``extra`` key of the raw (non-averaged) weights of a run with ``ema_decay``.
