@@ -42,6 +42,11 @@ def test_demo_writes_data_run_evaluations_and_summary(demo: tuple[Path, dict]) -
     dense = json.loads((out / "run" / "eval" / "field_dense.json").read_text())
     assert dense["query_source"]["dense"] == dense["count"]
     assert json.loads((out / "demo_summary.json").read_text())["wall_s"]["total"] > 0
+    # the shipped model on the same test objects: a working estimator beside the tiny run
+    shipped = json.loads((out / "run" / "eval" / "pretrained.json").read_text())
+    assert shipped["student"] == "teacher" and shipped["count"] == payload["count"]
+    assert shipped["acc_5deg5cm"] > 0.3 and not shipped["broken"]
+    assert summary["headline"]["pretrained"]["acc_5deg5cm"] == shipped["acc_5deg5cm"]
 
 
 def test_rerun_reuses_every_finished_step(demo: tuple[Path, dict]) -> None:

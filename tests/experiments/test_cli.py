@@ -19,11 +19,16 @@ SPLITS = ("test_holdout_pose", "test_noise")
 def _summary(acc: float) -> dict:
     s = {"rot_err_mean_deg": 10 - acc, "rot_err_median_deg": 5 - acc, "acc_5deg": acc,
          "trans_err_mean_cm": 3.0, "trans_err_median_cm": 2.0, "acc_5deg5cm": acc / 2}  # fmt: skip
-    return {"all": s, "per_split": {sp: dict(s) for sp in SPLITS}}
+    per_split = {sp: dict(s) for sp in SPLITS}
+    cent = {"trans_err_median_cm": 12.0, "acc_5deg5cm": None, "per_split": per_split,
+            "per_category": {"laptop": {"trans_err_median_cm": 12.0}}}  # fmt: skip
+    oracle = {**s, "acc_5deg5cm": 1.0, "per_split": per_split, "per_category": {}}
+    return {"all": {**s, "bounds": {"oracle": oracle, "centroid": cent}},
+            "per_split": per_split, "per_category": {"laptop": dict(s)}}  # fmt: skip
 
 
 def _fake_variants(pips_acc: float):
-    def fake(ctx, data, variants, splits=None):
+    def fake(ctx, data, variants, splits=None, bounds=False):
         out = {}
         for i, (label, _) in enumerate(variants):
             acc = pips_acc if i == 0 else 0.3 + 0.01 * i
@@ -39,6 +44,11 @@ def test_main_smoke_report(tmp_path, monkeypatch, capsys, pips_acc, word) -> Non
     monkeypatch.setattr("pipspose.experiments.main.ensure_data", lambda ctx, **kw: tmp_path)
     monkeypatch.setattr("pipspose.experiments.main.run_variants", _fake_variants(pips_acc))
     monkeypatch.setattr("pipspose.experiments.main._classical", lambda ctx, data: (None, "skipped"))
+    monkeypatch.setattr("pipspose.experiments.main.evaluate",
+                        lambda ctx, run, data, name, bounds=False: _summary(0.9))  # fmt: skip
+    monkeypatch.setattr("pipspose.experiments.main.stage_cpu_s", lambda run, st, cats: 120.0)
+    curve = [{"step": 5, "cpu_s": 60.0, "acc_5deg5cm": 0.2, "num_queries": 30.0}]
+    monkeypatch.setattr("pipspose.experiments.main.snapshot_curve", lambda *a: curve)
     out = tmp_path / "res"
     rc = cli_main(["experiment", "main", "--preset", "tiny", "--seeds", "2", "--work",
                    str(tmp_path / "w"), "--out", str(out)])  # fmt: skip
@@ -54,6 +64,11 @@ def test_main_smoke_report(tmp_path, monkeypatch, capsys, pips_acc, word) -> Non
     assert float(full["acc_5deg"]) == pytest.approx(pips_acc + 0.0005)
     assert float(full["acc_5deg_std"]) > 0
     assert any(m.startswith("classical") for m in methods)
+    assert {"dense-trained teacher (reference)", "oracle (ground-truth coordinates)",
+            "centroid (translation only)"} <= methods  # fmt: skip
+    assert float(full["cpu_min"]) == 2.0
+    assert "vs the centroid's 12 cm" in verdict and "BROKEN" not in verdict
+    assert "| 5°5cm @ 5 steps |" in md and "## Per category" in md
     assert (out / "main.png").stat().st_size > 0
     assert "main:" in capsys.readouterr().out
 
@@ -65,7 +80,7 @@ def _ctx(tmp_path: Path, name: str):
 
 
 def _fake_by_label(accs: dict[str, float]):
-    def fake(ctx, data, variants, splits=None):
+    def fake(ctx, data, variants, splits=None, bounds=False):
         return {
             lab: [VariantResult(lab, s, Path("r"), "student", 2.0 + s, _summary(accs[lab]))
                   for s in ctx.seeds]
@@ -245,6 +260,13 @@ def test_main_end_to_end_and_rerun_reuses_training(work: Path) -> None:
     out = _run(work, "main")
     rows = _csv(out, "main")
     assert [r["split"] for r in rows[:4]] == ["all"] * 4
+    methods = {r["method"] for r in rows}
+    assert {"oracle (ground-truth coordinates)", "centroid (translation only)",
+            "dense-trained teacher (reference)"} <= methods  # fmt: skip
+    oracle = next(r for r in rows if r["method"].startswith("oracle") and r["split"] == "all")
+    assert float(oracle["acc_5deg5cm"]) > 0.9  # the fit itself works
+    md = (out / "main.md").read_text()
+    assert "## Per category" in md and "## Equal student CPU and equal accuracy" in md
     ck = work / "runs" / "s0" / "laptop" / "field_dense" / "checkpoint.pt"
     before = ck.stat().st_mtime_ns
     out = _run(work, "main")

@@ -100,9 +100,10 @@ def test_evaluate_recomputes_after_a_code_change(
     data.mkdir()
     calls: list[int] = []
 
-    def fake_estimate(ctx, run, data, student, splits, overrides=None):
+    def fake_estimate(ctx, run, data, student, splits, overrides=None, bounds=False):
         calls.append(1)
-        return [SimpleNamespace(split="test_noise", err=float(len(calls)))]
+        sample = SimpleNamespace(category="mug", obj_id=None)
+        return [SimpleNamespace(split="test_noise", err=float(len(calls)), sample=sample)]
 
     monkeypatch.setattr(common, "estimate", fake_estimate)
     monkeypatch.setattr("pipspose.runs.evaluate.summarize_results",

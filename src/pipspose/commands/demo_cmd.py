@@ -7,7 +7,8 @@ data, evaluates both on the four test subsets and writes the report::
     DIR/data/                  the tiny benchmark (pipspose data synth --preset tiny)
     DIR/run/                   the trained run (pipspose train all --preset tiny)
     DIR/run/<cat>/field_dense/ the dense-random baseline student
-    DIR/run/eval/<name>.json   pipspose eval synth summaries (student, field_dense)
+    DIR/run/eval/<name>.json   pipspose eval synth summaries (student, field_dense, and
+                               pretrained: the shipped model on the same test objects)
     DIR/report/index.html      pipspose report (with its PNGs beside it)
     DIR/demo_summary.json      wall time of every step (all calls) and the headline numbers
     DIR/demo_times.json        the step times of each call, interrupted ones included
@@ -58,6 +59,9 @@ def _fmt(v: Any) -> str:
     return f"{v:.3g}" if isinstance(v, float) else str(v)
 
 
+_LABELS = {"student": "PIPS-S", "pretrained": "shipped (cpu)"}
+
+
 def _print_summary(summary: dict[str, Any]) -> None:
     from pipspose.runs.demo import HEADLINE_KEYS
 
@@ -65,7 +69,7 @@ def _print_summary(summary: dict[str, Any]) -> None:
     print()
     print("method".ljust(14) + "".join(label.rjust(16) for _, label in HEADLINE_KEYS))
     for name, vals in head.items():
-        label = "PIPS-S" if name == "student" else name.replace("field_", "") + " random"
+        label = _LABELS.get(name, name.replace("field_", "") + " random")
         print(label.ljust(14) + "".join(_fmt(vals.get(k)).rjust(16) for k, _ in HEADLINE_KEYS))
     w = summary["wall_s"]
     print(
@@ -75,6 +79,11 @@ def _print_summary(summary: dict[str, Any]) -> None:
         + (f", over {summary['calls']} calls" if summary.get("calls", 1) > 1 else "")
     )
     print(f"run: {summary['run']}   data: {summary['data']}")
+    if "pretrained" in head:
+        print(
+            "shipped (cpu): the package's reference model (the cpu preset's teachers for "
+            "bottle, laptop and mug, trained on other data) on the same test objects"
+        )
     if summary["report"]:
         print(f"report: {summary['report']}")
 

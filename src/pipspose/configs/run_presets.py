@@ -307,7 +307,8 @@ _TINY = RunConfig(
     rotation_augment=True,
     teacher=_trainer(400, 20, 100),
     sampler_train=_trainer(300, 20, 100),
-    student=_trainer(400, 20, 100),
+    # a snapshot every 100 student steps: the main page's equal-accuracy table
+    student=dataclasses.replace(_trainer(400, 20, 100), snapshot_every=100),
 )
 
 _SMALL = _TINY.replace(

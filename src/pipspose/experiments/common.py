@@ -45,6 +45,7 @@ from pipspose.experiments.report import (
     PaperTable,
     difference_verdict,
     machine_string,
+    markdown_table,
     mean_std,
     new_figure,
     save_figure,
@@ -55,6 +56,7 @@ from pipspose.models.sampler import SamplerConfig
 from pipspose.pose.estimator import PoseEstimator
 from pipspose.runs import evaluate as run_eval
 from pipspose.runs import train as run_train
+from pipspose.runs.eval_bounds import add_bounds
 from pipspose.runs.run_folder import check_run_config
 from pipspose.utils.atomic import atomic_write_json
 
@@ -71,6 +73,7 @@ __all__ = [
     "estimate",
     "evaluate",
     "machine_string",
+    "markdown_table",
     "mean_std",
     "metric_row",
     "new_figure",
@@ -403,11 +406,13 @@ def estimate(
     splits: Sequence[str] | None = None,
     seed: int = 0,
     overrides: dict[str, Any] | None = None,
+    bounds: bool = False,
 ) -> list[Any]:
     """Estimate every test object of ``splits`` (default: all test subsets) with the
     student ``student_name`` of ``run``; a list of ``eval_run.ObjectResult``.
     ``overrides`` are :class:`~pipspose.pose.estimator.EstimatorConfig` fields
-    (``query_noise``, ``query_dropout``, ``ransac_iters`` ...)."""
+    (``query_noise``, ``query_dropout``, ``ransac_iters`` ...); ``bounds``: also each
+    object's oracle pose and ``coord_rms`` (:mod:`pipspose.runs.eval_bounds`)."""
     run, data = Path(run), Path(data)
     ests = {c: _load_estimator(run, c, student_name, ctx.device, dict(overrides or {})) for c in
             _trained_categories(run, student_name)}  # fmt: skip
@@ -417,6 +422,7 @@ def estimate(
         run_eval.synth_samples(data, run_eval.default_splits(data, splits), n, seed),
         8,
         ctx.device,
+        bounds=bounds,
     )
     return results
 
@@ -428,34 +434,51 @@ def evaluate(
     student_name: str,
     splits: Sequence[str] | None = None,
     overrides: dict[str, Any] | None = None,
+    bounds: bool = False,
 ) -> dict[str, Any]:
-    """``{"all": summary, "per_split": {split: summary}}`` (``eval_run.summarize_results``
-    keys: rot_err_mean_deg, acc_5deg5cm, num_pips_s, ...) of :func:`estimate`. Cached
-    in ``RUN/eval/exp_<student>[_<hash of overrides>].json`` under
+    """``{"all": summary, "per_split": {split: summary}, "per_category": {category:
+    summary}}`` (``eval_run.summarize_results`` keys: rot_err_mean_deg, acc_5deg5cm,
+    num_pips_s, ...) of :func:`estimate`. ``bounds``: every summary also gets
+    ``coord_rms`` and ``broken``, and ``all`` the ``bounds`` rows (oracle and centroid,
+    each with ``per_split`` and ``per_category``; :func:`~pipspose.runs.eval_bounds.add_bounds`).
+    Cached in ``RUN/eval/exp_<student>[_<hash of overrides>][_bounds].json`` under
     :func:`~pipspose.experiments.eval_cache.student_eval_key` (data, splits, overrides,
     checkpoint mtimes, estimation code)."""
     run, data = Path(run), Path(data)
     cats = _trained_categories(run, student_name)
     ovr = dict(sorted((overrides or {}).items()))
+    # layout 2: the summary has per_category (caches written before it are misses)
+    extra: dict[str, Any] = {"layout": 2, **({"bounds": True} if bounds else {})}
     key = student_eval_key(run, data, student_name, cats,
-                           splits=sorted(splits) if splits else None, overrides=ovr)  # fmt: skip
+                           splits=sorted(splits) if splits else None, overrides=ovr,
+                           **extra)  # fmt: skip
     tag = ""
     if overrides:
         import hashlib
 
         tag = "_" + hashlib.sha1(json.dumps(key["overrides"]).encode()).hexdigest()[:10]
-    cache = run / "eval" / f"exp_{student_name}{tag}.json"
+    cache = run / "eval" / f"exp_{student_name}{tag}{'_bounds' if bounds else ''}.json"
     hit = cached_summary(cache, key)
     if hit is not None:
         return hit
-    results = estimate(ctx, run, data, student_name, splits, overrides=overrides)
+    results = estimate(ctx, run, data, student_name, splits, overrides=overrides, bounds=bounds)
     names = sorted({r.split for r in results})
     out = {
         "all": run_eval.summarize_results(results),
         "per_split": {
             sp: run_eval.summarize_results([r for r in results if r.split == sp]) for sp in names
         },
+        "per_category": {
+            c: run_eval.summarize_results(
+                [r for r in results if run_eval.estimator_key(r.sample) == c]
+            )
+            for c in sorted({run_eval.estimator_key(r.sample) for r in results})
+        },
     }
+    if bounds:
+        payload = {**out["all"], "per_split": out["per_split"], "per_category": out["per_category"]}
+        add_bounds(payload, results, names, list(out["per_category"]))
+        out["all"] = {k: v for k, v in payload.items() if k not in ("per_split", "per_category")}
     out = json.loads(json.dumps(out, default=float, allow_nan=True))
     atomic_write_json(cache, {"key": key, "summary": out})
     return out
@@ -480,14 +503,16 @@ def run_variants(
     data: Path,
     variants: Sequence[tuple[str, dict[str, Any]]],
     splits: Sequence[str] | None = None,
+    bounds: bool = False,
 ) -> dict[str, list[VariantResult]]:
     """Train and evaluate every ``(label, run_overrides)`` for every seed of ``ctx``;
-    ``{label: [VariantResult per seed]}`` in the variants' order."""
+    ``{label: [VariantResult per seed]}`` in the variants' order (``bounds``: as in
+    :func:`evaluate`)."""
     out: dict[str, list[VariantResult]] = {label: [] for label, _ in variants}
     for seed in ctx.seeds:
         for label, ov in variants:
             run_dir, name, wall = train_variant(ctx, data, seed, label, **dict(ov))
-            summ = evaluate(ctx, run_dir, data, name, splits)
+            summ = evaluate(ctx, run_dir, data, name, splits, bounds=bounds)
             out[label].append(VariantResult(label, seed, run_dir, name, wall, summ))
     return out
 

@@ -30,6 +30,7 @@ __all__ = [
     "PaperTable",
     "difference_verdict",
     "machine_string",
+    "markdown_table",
     "mean_std",
     "new_figure",
     "save_figure",
@@ -111,6 +112,20 @@ def _cell(v: Any, digits: int = 3) -> str:
     if isinstance(v, float):
         return "nan" if math.isnan(v) else f"{v:.{digits}g}"
     return "" if v is None else str(v)
+
+
+def markdown_table(rows: Sequence[dict[str, Any]], columns: Sequence[tuple[str, str]]) -> str:
+    """A Markdown table of ``rows`` (cells as in :func:`write_tables`: per-seed lists as
+    ``mean ± std``).
+
+    >>> print(markdown_table([{"m": "a", "x": [1.0, 3.0]}], [("m", "method"), ("x", "x")]))
+    | method | x |
+    |---|---|
+    | a | 2 ± 1.4 |
+    """
+    lines = ["| " + " | ".join(h for _, h in columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(_cell(r.get(k)) for k, _ in columns) + " |" for r in rows]
+    return "\n".join(lines)
 
 
 def write_tables(

@@ -14,13 +14,13 @@ from typing import Any
 
 from pipspose.configs.run_presets import RUN_PRESETS
 from pipspose.data.synthetic import generate as synth_generate
-from pipspose.errors import InputError
+from pipspose.errors import InputError, PipsposeError
 from pipspose.runs import evaluate as run_eval
 from pipspose.runs import train as run_train
 from pipspose.utils.atomic import atomic_write_json
 from pipspose.utils.time_ledger import TimeLedger
 
-__all__ = ["BASELINE", "HEADLINE_KEYS", "TIMES_FILE", "DemoConfig", "run_demo"]
+__all__ = ["BASELINE", "HEADLINE_KEYS", "SHIPPED", "TIMES_FILE", "DemoConfig", "run_demo"]
 
 log = logging.getLogger(__name__)
 
@@ -144,6 +144,11 @@ def _demo_steps(
                 )
                 atomic_write_json(js, payload)
             summaries[name] = json.loads(js.read_text())
+        # the shipped reference model (the cpu preset's teachers) on the same test
+        # objects: what a working estimator reads like, beside the tiny training's
+        shipped = _shipped_summary(run, data, cfg, list(rcfg.categories))
+        if shipped is not None:
+            summaries[SHIPPED] = shipped
 
     report_path = None
     if cfg.report and write_report is not None:
@@ -153,6 +158,37 @@ def _demo_steps(
                 run, cfg.out / "report" / "index.html", data=data, frames=cfg.frames
             )
     return rcfg, summaries, report_path
+
+
+SHIPPED = "pretrained"
+"""Name of the shipped model's summary (``RUN/eval/pretrained.json``, the report's row)."""
+
+
+def _shipped_summary(
+    run: Path, data: Path, cfg: DemoConfig, categories: list[str]
+) -> dict[str, Any] | None:
+    """``eval synth --run pretrained`` on the demo data's ``categories`` (those the
+    shipped model has), cached in ``RUN/eval/`` until the shipped weights change; None
+    (with a warning) when the package carries none or none of the categories."""
+    from pipspose.pretrained import PRETRAINED, resolve_run
+
+    try:
+        shipped = resolve_run(PRETRAINED)
+    except PipsposeError as err:
+        log.warning("shipped model not evaluated: %s", err)
+        return None
+    cats = [c for c in categories if (shipped / c / "teacher").is_dir()]
+    if not cats:
+        log.warning("shipped model not evaluated: it has none of %s", categories)
+        return None
+    js = run / "eval" / f"{SHIPPED}.json"
+    newest = max(p.stat().st_mtime for p in shipped.rglob("*.pt"))
+    if not js.is_file() or js.stat().st_mtime < newest:
+        payload = run_eval.evaluate_synth(
+            shipped, data, None, cats, device=cfg.device, progress=cfg.progress
+        )
+        atomic_write_json(js, payload)
+    return dict(json.loads(js.read_text()))
 
 
 HEADLINE_KEYS = (

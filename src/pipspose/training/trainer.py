@@ -284,9 +284,7 @@ def train(
                 and cfg.ckpt_every_s > 0
                 and now - last_ckpt_t >= cfg.ckpt_every_s
             )
-            if cfg.snapshot_every > 0 and (
-                done % cfg.snapshot_every == 0 or done == cfg.max_steps
-            ):
+            if cfg.snapshot_every > 0 and (done % cfg.snapshot_every == 0 or done == cfg.max_steps):
                 snapshot(done)
             if done % cfg.ckpt_every == 0 or done == cfg.max_steps or timed:
                 checkpoint(done, last)
