@@ -3,7 +3,8 @@
     python3 scripts/export_pretrained.py RUN [--categories bottle,laptop,mug] [--fields teacher]
 
 Keeps the weights, the stage config and the step of each checkpoint, the run's
-``run_config.json`` and each field's ``estimator.json`` / ``calibration.json``; refuses
+``run_config.json``, each field's ``estimator.json`` / ``calibration.json`` and each
+category's ``field_choice.json`` (``scripts/choose_field.py``); refuses
 a run whose checkpoints have not reached their preset's steps, and prints the size.
 """
 
@@ -32,7 +33,8 @@ def main(argv: list[str] | None = None) -> int:
     for c in cats:
         for f in fields:
             ck = load_checkpoint(args.run / c / f / "checkpoint.pt")
-            want = int(cfg[f]["max_steps"]) if f in ("teacher", "student") else 0
+            key = {"teacher": "teacher", "student": "student", "sampler": "sampler_train"}.get(f)
+            want = int(cfg[key]["max_steps"]) if key else 0
             if ck.step < want and not args.allow_unfinished:
                 sys.exit(f"{c}/{f} is at step {ck.step} of {want}: not finished")
     if args.out.exists():

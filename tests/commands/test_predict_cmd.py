@@ -98,6 +98,29 @@ def test_predict_writes_json_overlay_summary_and_bop_row(
     np.testing.assert_allclose(row.t, np.asarray(rec["t_m"]) * 1000)
 
 
+def test_a_field_choice_is_used_and_said(
+    random_run: Path, cam: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """Without --student, the category's field_choice.json picks the field, and predict
+    says which and why."""
+    import shutil
+
+    from pipspose.pretrained import FIELD_CHOICE
+
+    run = tmp_path / "run"
+    shutil.copytree(random_run, run)
+    shutil.copytree(run / "mug" / "student", run / "mug" / "teacher")
+    (run / "mug" / FIELD_CHOICE).write_text(
+        json.dumps({"field": "teacher", "reason": "validation 5deg5cm: teacher 0.6 > 0.5"})
+    )
+    files = write_frame(tmp_path / "in", "000007")
+    assert main(_args(files, cam, run, tmp_path / "out")) == 0
+    out = capsys.readouterr().out
+    assert "mug: using the teacher field: validation 5deg5cm: teacher 0.6 > 0.5" in out
+    rec = json.loads((tmp_path / "out" / "000007.json").read_text())
+    assert rec["inputs"]["student"] == "teacher"
+
+
 def _exact_estimator(*args: object, **kwargs: object) -> PoseEstimator:
     """Stands in for ``PoseEstimator.from_run``: exact fake networks, pose R = I."""
     one = torch.ones((), dtype=torch.float64)

@@ -5,6 +5,7 @@ teacher, missing pseudo ground truth, a run folder of another config)."""
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -54,7 +55,10 @@ def test_cli_train_all_end_to_end(
     assert 0.0 <= pgt.meta["query_positive_fraction"] <= 1.0
     summary = json.loads((run / "train_summary.json").read_text())
     env = summary[-1]["env"]  # what bit-reproducibility depends on besides config and seed
-    assert env["threads"] == torch.get_num_threads() and env["torch"] == torch.__version__
+    # the command's threads: 1 by default, the caller's own where it set OMP_NUM_THREADS
+    # (apply_threads); the command restores the caller's count afterwards
+    expected = torch.get_num_threads() if "OMP_NUM_THREADS" in os.environ else 1
+    assert env["threads"] == expected and env["torch"] == torch.__version__
     assert (env["world_size"], env["device"]) == (1, "cpu")
     assert {r["stage"] for r in summary[-1]["rows"]} >= {
         "teacher",

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from pipspose.configs.synth_presets import TEST_SPLITS
 from pipspose.pose.settings import QUERY_CHOICES
-from pipspose.pretrained import default_field, run_arg
+from pipspose.pretrained import run_arg
 from pipspose.utils.device import device_arg
 
 __all__ = ["add_common", "add_parser", "run_synth"]
@@ -26,7 +26,7 @@ def run_synth(args: argparse.Namespace) -> int:
     from pipspose.runs.evaluate import estimator_overrides, evaluate_synth
 
     overrides = estimator_overrides(args)
-    args.student = args.student or default_field(args.run)
+    # no --student: each category's default field (its field_choice.json, else student)
     payload = evaluate_synth(
         Path(args.run),
         Path(args.data),

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from pipspose.errors import InputError
 from pipspose.pose.frame_files import FrameFiles, match_frames
-from pipspose.pretrained import PRETRAINED, default_field, pretrained_dir, run_arg
+from pipspose.pretrained import PRETRAINED, default_field, field_choice, pretrained_dir, run_arg
 from pipspose.utils.device import device_arg
 
 log = logging.getLogger(__name__)
@@ -141,8 +141,12 @@ def run_predict(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     if args.run is None:
         raise InputError("--run RUN is needed (this installation ships no pretrained run)")
-    args.student = args.student or default_field(args.run)
-    category = resolve_category(args.run, args.category, args.student)
+    named = args.student
+    category = resolve_category(args.run, args.category, named or default_field(args.run))
+    args.student = named or default_field(args.run, category)
+    choice = field_choice(args.run, category) if named is None else None
+    if choice is not None:  # say which field the run's choice picked, and why
+        print(f"{category}: using the {args.student} field: {choice.get('reason', '')}")
     est = PoseEstimator.from_run(
         args.run, category=category, device=args.device, student=args.student, seed=args.seed
     )

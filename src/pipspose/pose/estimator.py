@@ -243,6 +243,7 @@ class PoseEstimator(nn.Module):
         self.config = config
         self.calibration: dict[str, Any] | None = None
         self.category: str | None = None  # the run folder's label, set by from_run
+        self.field_name: str | None = None  # the field folder it loaded, set by from_run
 
     @classmethod
     def from_run(
@@ -257,7 +258,8 @@ class PoseEstimator(nn.Module):
         """Load ``RUN/<category>/{sampler,<student>}/checkpoint.pt`` (instance level:
         ``RUN/obj_<id:06d>/``, with ``model_extents`` in ``overrides``). ``run`` may be
         ``"pretrained"``, the shipped model (:mod:`pipspose.pretrained`); ``student``
-        defaults to ``student``, or ``teacher`` in a run without students.
+        defaults to the category's ``field_choice.json``, else ``student``, or
+        ``teacher`` in a run without students (:func:`~pipspose.pretrained.default_field`).
 
         ``student`` picks a baseline field (``field_dense``, ``field_observed``...); its
         training strategy sets :attr:`EstimatorConfig.queries` (dense -> ``"dense"``,
@@ -272,6 +274,7 @@ class PoseEstimator(nn.Module):
         dev = check_device(device)  # a bad name or missing CUDA says so before any load
 
         run = resolve_run(run)  # "pretrained": the shipped run
+        named = student
         student = student or default_field(run)
         if category is None and obj_id is None:
             found = sorted(p.name for p in Path(run).glob("*") if (p / student).is_dir())
@@ -287,6 +290,8 @@ class PoseEstimator(nn.Module):
         if (category is None) == (obj_id is None):
             raise InputError("give exactly one of category (category level) or obj_id (instance)")
         name = category if category is not None else f"obj_{int(obj_id):06d}"  # type: ignore[arg-type]
+        if named is None:  # the category's own choice (field_choice.json), if it has one
+            student = default_field(run, name) if (Path(run) / name).is_dir() else student
         folder = Path(run) / name
         if not folder.is_dir():
             found = sorted(p.name for p in Path(run).glob("*") if (p / "student").is_dir())
@@ -335,6 +340,7 @@ class PoseEstimator(nn.Module):
             log.info("%s/%s: estimator settings %s (estimator.json)", name, student, tuned)
         est = cls(field, sampler, EstimatorConfig(**{**base, **tuned, **overrides})).eval()
         est.category = name  # the run folder's label (category or obj_<id>)
+        est.field_name = student  # the field folder (student, teacher, field_dense ...)
         est.calibration = calibration  # the calibration.json record, None without one
         return est
 

@@ -17,8 +17,10 @@ from pathlib import Path
 from pipspose.errors import DataFormatError, InputError
 
 __all__ = [
+    "FIELD_CHOICE",
     "PRETRAINED",
     "default_field",
+    "field_choice",
     "export_run",
     "pretrained_dir",
     "resolve_run",
@@ -93,14 +95,49 @@ def export_run(
                 if (src.parent / side).is_file():
                     shutil.copyfile(src.parent / side, dst.parent / side)
             written.append(dst)
+        if (run / cat / FIELD_CHOICE).is_file():
+            shutil.copyfile(run / cat / FIELD_CHOICE, out / cat / FIELD_CHOICE)
     return written
 
 
-def default_field(run: str | Path) -> str:
-    """The field folder a command uses when none is named: ``student`` when any
-    category of ``run`` has one, otherwise ``teacher`` (a run trained with ``pipspose
-    train teacher`` only, such as the shipped one)."""
+#: Per category, which field a command uses when none is named, and why
+#: (``scripts/choose_field.py``): ``{"field": "student" | "teacher", "reason": str, ...}``.
+FIELD_CHOICE = "field_choice.json"
+
+
+def field_choice(run: str | Path, category: str) -> dict | None:
+    """``RUN/<category>/field_choice.json`` (:data:`FIELD_CHOICE`), checked: its
+    ``field`` names a trained field folder of the category. None when there is none."""
+    import json
+
+    path = Path(run) / category / FIELD_CHOICE
+    if not path.is_file():
+        return None
+    try:
+        choice = json.loads(path.read_text())
+        field = choice["field"]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise DataFormatError(
+            path, f"unreadable field choice ({err}); expected {{'field': ...}}"
+        ) from None
+    if not isinstance(field, str) or not (path.parent / field / "checkpoint.pt").is_file():
+        raise DataFormatError(
+            path, f"field {field!r} is not a trained field of {path.parent} (no checkpoint.pt)"
+        )
+    return dict(choice)
+
+
+def default_field(run: str | Path, category: str | None = None) -> str:
+    """The field folder a command uses when none is named: the category's
+    ``field_choice.json`` when it has one (the shipped run: the PIPS-S student where it
+    is at least as accurate as the teacher on validation data, else the teacher);
+    otherwise ``student`` when any category of ``run`` has one, else ``teacher`` (a run
+    trained with ``pipspose train teacher`` only)."""
     run = Path(run)
+    if category is not None:
+        choice = field_choice(run, category)
+        if choice is not None:
+            return str(choice["field"])
     if any(run.glob("*/student/checkpoint.pt")) or not any(run.glob("*/teacher/checkpoint.pt")):
         return "student"
     return "teacher"

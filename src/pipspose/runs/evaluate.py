@@ -282,18 +282,26 @@ def load_estimators(
     run: Path,
     categories: Sequence[str] | None,
     device: str,
-    student: str = "student",
+    student: str | None = "student",
     **overrides: Any,
 ) -> dict[str, PoseEstimator]:
     """One :class:`PoseEstimator` per requested (default: every trained) category,
-    with the field of ``RUN/<cat>/<student>``."""
-    trained = find_categories(run, student)
+    with the field of ``RUN/<cat>/<student>`` (None: each category's default field,
+    :func:`~pipspose.pretrained.default_field`)."""
+    if student is None:  # each category's default; find_categories names an empty run
+        cats_any = {p.parent.parent.name for p in run.glob("*/*/checkpoint.pt")}
+        fields = {c: default_field(run, c) for c in sorted(cats_any)} or {
+            c: "student" for c in find_categories(run, "student")
+        }
+    else:
+        fields = {c: student for c in find_categories(run, student)}
+    trained = sorted(c for c, f in fields.items() if (run / c / f / "checkpoint.pt").is_file())
     cats = list(categories) if categories else trained
     unknown = [c for c in cats if c not in trained]
     if unknown:
         raise InputError(f"--category {unknown} not trained in {run} (trained: {trained})")
     return {
-        c: PoseEstimator.from_run(run, category=c, device=device, student=student, **overrides)
+        c: PoseEstimator.from_run(run, category=c, device=device, student=fields[c], **overrides)
         for c in cats
     }
 
@@ -339,11 +347,19 @@ def default_splits(data: Path, splits: Sequence[str] | None) -> list[str]:
     return found
 
 
+def _field_name(ests: dict[str, PoseEstimator], student: str | None) -> str:
+    """The payload's ``student``: the field every category used, or ``per category``."""
+    names = {str(e.field_name) for e in ests.values()}
+    if student is not None:
+        return student
+    return names.pop() if len(names) == 1 else "per category"
+
+
 def estimate_synth(
     run: Path,
     data: Path,
     splits: Sequence[str],
-    student: str = "student",
+    student: str | None = "student",
     categories: Sequence[str] | None = None,
     device: str = "cpu",
     batch_size: int = 8,
@@ -386,7 +402,6 @@ def evaluate_synth(
     run, data = Path(run), Path(data)
     split_list = default_splits(data, splits)
     run = resolve_run(run)  # "pretrained": the shipped run
-    student = student or default_field(run)
     ests, results, skipped = estimate_synth(
         run, data, split_list, student, categories, device, batch_size, seed, progress,
         bounds, **overrides,
@@ -401,7 +416,8 @@ def evaluate_synth(
         c: summarize_results([r for r in results if r.sample.category == c]) for c in ests
     }
     payload.update(
-        run=str(run), data=str(data), student=student, splits=split_list,
+        run=str(run), data=str(data), student=_field_name(ests, student), splits=split_list,
+        fields={c: e.field_name for c, e in ests.items()},
         skipped_categories=skipped, objects=[_record(r) for r in results],
         cov_scale={c: e.config.cov_scale for c, e in ests.items()},
         queries={c: e.config.queries for c, e in ests.items()},
