@@ -84,8 +84,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--student",
         default=None,
-        help="field folder (default: student, or teacher in a run without students "
-        "such as the shipped pretrained one)",
+        help="field folder (default: the category's field_choice.json, as the shipped "
+        "run has; else student, or teacher in a run without students)",
     )
     p.add_argument("--seed", type=int, default=0, help="subsampling / RANSAC seed")
     p.add_argument("--bop-csv", type=Path, default=None, help="also write BOP19 CSV rows here")
