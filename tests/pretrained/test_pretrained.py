@@ -146,3 +146,27 @@ def test_the_shipped_model_estimates_bottles_better_than_the_centroid(tmp_path):
     assert out["trans_err_median_cm"] < 0.5 * centroid
     assert out["coord_rms"] < 0.1
     del data
+
+
+@pytest.mark.skipif(
+    not (pretrained_dir() / "run_config.json").is_file(), reason="no shipped pretrained run"
+)
+def test_the_shipped_run_has_sampler_student_and_a_choice_per_category():
+    """Issue 19: teacher, PIPS sampler and PIPS-S student for bottle, laptop and mug,
+    each category's field chosen on validation data, all within 40 MB."""
+    from pipspose.pretrained import field_choice
+
+    run = pretrained_dir()
+    size = sum(p.stat().st_size for p in run.rglob("*") if p.is_file())
+    assert size < 40e6
+    for c in ("bottle", "laptop", "mug"):
+        for f in ("teacher", "sampler", "student"):
+            assert (run / c / f / "checkpoint.pt").is_file(), (c, f)
+        choice = field_choice(run, c)
+        assert choice is not None and choice["field"] in ("teacher", "student")
+        val = choice["validation"]
+        better = val["student"]["acc_5deg5cm"] >= val["teacher"]["acc_5deg5cm"]
+        assert (choice["field"] == "student") == better  # the rule, as recorded
+        assert PoseEstimator.from_run(PRETRAINED, category=c).field_name == choice["field"]
+        est = PoseEstimator.from_run(PRETRAINED, category=c, student="student")
+        assert est.sampler is not None and est.config.queries == "pips"
