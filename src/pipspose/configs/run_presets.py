@@ -365,7 +365,7 @@ _CPU = RunConfig(
     sampler_batch=8,
     sampler_warmup=75,
     # 8000 teacher steps (session 15): 5deg5cm on fresh data 0.47 -> 0.54 (laptop) and
-    # 0.33 -> 0.44 (mug) over 4000, validation curves flat after 6000-7000 (docs/results.md)
+    # 0.33 -> 0.44 (mug) over 4000, validation curves flat after 6000-7000 (docs/results/field.md)
     teacher=_cosine(8000, 500),
     sampler_train=_trainer(300, 20, 100),
     # snapshots every 500 student steps: the main comparison's accuracy at equal student

@@ -6,7 +6,7 @@ yaw. The training targets follow the frame's flag; but a cut-out
 (:mod:`pipspose.training.augment`) often removes the handle from a view whose flag says
 "visible", and the plain loss then asks the field for one yaw among many that look the
 same. The least-squares answer to that is the *mean* over the possible yaws, coordinates
-pulled towards the axis (docs/results.md, "Why mug occlusion fails": the paired run
+pulled towards the axis (docs/results/field.md, "Why mug occlusion fails": the paired run
 with this option gains in rotation and occlusion `coord_rms`, not in the hidden-handle
 views' translation).
 
