@@ -72,6 +72,8 @@ __all__ = [
     "ensure_data",
     "estimate",
     "evaluate",
+    "link_shared_teacher",
+    "link_tree",
     "machine_string",
     "markdown_table",
     "mean_std",
@@ -80,7 +82,6 @@ __all__ = [
     "run_variants",
     "save_figure",
     "seed_mean",
-    "link_shared_teacher",
     "split_summary",
     "stage_wall_s",
     "train_stats",
@@ -190,8 +191,9 @@ def _slug(label: str) -> str:
     return s
 
 
-def _link_tree(src: Path, dst: Path) -> None:
-    """Hard-link (copy where links fail) a finished stage folder into another run."""
+def link_tree(src: Path, dst: Path) -> None:
+    """Hard-link (copy where links fail) a finished stage folder or file into another
+    run (parent folders made); nothing when ``dst`` exists."""
 
     def link(a: str, b: str) -> None:
         try:
@@ -201,6 +203,7 @@ def _link_tree(src: Path, dst: Path) -> None:
 
     if dst.exists():
         return
+    dst.parent.mkdir(parents=True, exist_ok=True)
     if src.is_dir():
         shutil.copytree(src, dst, copy_function=link)
     elif src.is_file():
@@ -276,8 +279,7 @@ def link_shared_teacher(ctx: ExperimentContext, data: Path, seed: int, cfg: RunC
             continue
         tmp = t_dir.with_name("teacher.linking")
         shutil.rmtree(tmp, ignore_errors=True)  # a link interrupted before
-        tmp.parent.mkdir(parents=True, exist_ok=True)
-        _link_tree(src_dir / cat / "teacher", tmp)
+        link_tree(src_dir / cat / "teacher", tmp)
         atomic_write_json(tmp / SHARED_TEACHER, {"seed": want, "from": str(src_dir / cat)})
         tmp.rename(t_dir)
 
@@ -320,7 +322,7 @@ def train_variant(
             for cat in cfg.categories:
                 (run_dir / cat).mkdir(parents=True, exist_ok=True)
                 for n in names:
-                    _link_tree(base_dir / cat / n, run_dir / cat / n)
+                    link_tree(base_dir / cat / n, run_dir / cat / n)
     log.info("experiment %s: training %s (seed %d) into %s", ctx.name, label, seed, run_dir)
     _retire_if_stale(run_dir, cfg)
     run_train.run_training(cfg, "all", run_dir, ctx.device, ctx.progress)

@@ -37,9 +37,9 @@ from pipspose.errors import DegenerateInputError
 from pipspose.experiments.common import (
     ExperimentContext,
     ExperimentResult,
-    _link_tree,
     base_config,
     ensure_data,
+    link_tree,
     mean_std,
     new_figure,
     save_figure,
@@ -197,7 +197,7 @@ def _sampler_reuse(ctx: ExperimentContext, seed: int) -> dict[str, float]:
         # student stage's proof that a sampler was trained; it is not read)
         for n in ("sampler", "pseudo_gt.pt"):
             (cat_dir / o).mkdir(parents=True, exist_ok=True)
-            _link_tree(base_dir / cat_of[o] / n, cat_dir / o / n)
+            link_tree(base_dir / cat_of[o] / n, cat_dir / o / n)
     cfg = base_config(ctx, data, seed, fmt="bop").replace(categories=tuple(objs))
     run_training(cfg, "student", cat_dir, ctx.device, ctx.progress)
     return {"ins": float(score_run(ctx, ins_dir, data, ins_name)["AR"]),

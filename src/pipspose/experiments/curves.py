@@ -14,28 +14,16 @@ process CPU at that step (``extra["cpu_s"]``), averaged over the categories.
 from __future__ import annotations
 
 import math
-import os
-import shutil
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from pipspose.experiments.context import ExperimentContext
+from pipspose.experiments.common import ExperimentContext, evaluate, link_tree
 from pipspose.training.checkpoint import load_checkpoint
 from pipspose.training.stages import SAMPLER_FOLDERS
 from pipspose.training.trainer import list_snapshots
 
 __all__ = ["first_reaching", "snapshot_curve", "snapshot_views", "stage_cpu_s"]
-
-
-def _link(src: Path, dst: Path) -> None:
-    if dst.exists():
-        return
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        os.link(src, dst)
-    except OSError:
-        shutil.copy2(src, dst)
 
 
 def stage_cpu_s(run_dir: Path, stage: str, categories: Sequence[str]) -> float:
@@ -63,11 +51,11 @@ def snapshot_views(
         cpu = []
         for c in categories:
             snap = per_cat[c][step]
-            _link(snap, view / c / student / "checkpoint.pt")
+            link_tree(snap, view / c / student / "checkpoint.pt")
             for s in SAMPLER_FOLDERS:
                 src = run_dir / c / s / "checkpoint.pt"
                 if src.is_file():
-                    _link(src, view / c / s / "checkpoint.pt")
+                    link_tree(src, view / c / s / "checkpoint.pt")
             v = load_checkpoint(snap).extra.get("cpu_s")
             cpu.append(float(v) if isinstance(v, int | float) else math.nan)
         out.append((step, view, sum(cpu) / len(cpu)))
@@ -85,8 +73,6 @@ def snapshot_curve(
     """``[{"step", "cpu_s", "acc_5deg5cm", "rot_err_median_deg", "trans_err_median_cm",
     "num_queries"}]`` of every snapshot of ``student``, scored by the full estimator on
     the test splits of ``data`` (cached per view)."""
-    from pipspose.experiments.common import evaluate  # common imports this module's users
-
     rows = []
     for step, view, cpu in snapshot_views(run_dir, student, categories):
         summ = evaluate(ctx, view, data, student, splits)["all"]

@@ -154,19 +154,26 @@ def _equal_cpu_and_accuracy(
         f"at equal student CPU ({seed_mean(dn, 'cpu_min'):.3g} CPU-min per category for "
         f"the dense student) PIPS-S {seed_mean(full, 'at_equal_cpu'):.3g} vs dense "
         f"{seed_mean(dn, 'at_equal_cpu'):.3g} 5°5cm; to reach the dense student's final "
-        f"5°5cm PIPS-S needs {_cell_min(full['reach_cpu_min'])} CPU-min (dense "
-        f"{_cell_min(dn['reach_cpu_min'])}) at {seed_mean(full, 'queries'):.3g} query points "
-        f"per object (dense {seed_mean(dn, 'queries'):.3g})"
+        f"5°5cm PIPS-S {_reach(full['reach_cpu_min'])} (dense {_cpu_min(dn['reach_cpu_min'])}) "
+        f"at {seed_mean(full, 'queries'):.3g} query points per object (dense "
+        f"{seed_mean(dn, 'queries'):.3g})"
     )
     return rows, part
 
 
-def _cell_min(vals: list[float]) -> str:
+def _cpu_min(vals: list[float]) -> str:
+    """The mean CPU-minutes over the seeds that reach the accuracy ("never": none)."""
     ok = [v for v in vals if not math.isnan(v)]
     if not ok:
-        return "never (within its steps)"
+        return "never"
     s = f"{sum(ok) / len(ok):.3g}"
     return s if len(ok) == len(vals) else f"{s} ({len(ok)} of {len(vals)} seeds reach it)"
+
+
+def _reach(vals: list[float]) -> str:
+    """``needs X CPU-min``, or that no seed reaches it within its steps."""
+    m = _cpu_min(vals)
+    return "does not reach it within its steps" if m == "never" else f"needs {m} CPU-min"
 
 
 def run(ctx: ExperimentContext) -> ExperimentResult:
@@ -220,26 +227,16 @@ def run(ctx: ExperimentContext) -> ExperimentResult:
     )
     eq_rows, eq_part = _equal_cpu_and_accuracy(ctx, data, res, cats)
     verdict += "; " + eq_part
-    per_cat = [
-        metric_row(res[lab], ["acc_5deg5cm", "trans_err_median_cm", "coord_rms"], "all",
-                   method=lab, category=c)
-        for c in cats
-        for lab in labels
-    ]  # fmt: skip
-    for r, (c, lab) in zip(per_cat, [(c, lab) for c in cats for lab in labels]):
-        for k in ("acc_5deg5cm", "trans_err_median_cm", "coord_rms"):
-            r[k] = [v.summary["per_category"][c].get(k, math.nan) for v in res[lab]]
+    cat_keys = ("acc_5deg5cm", "trans_err_median_cm", "coord_rms")
+
+    def cat_row(label: str, c: str, summaries: list[dict[str, Any]]) -> dict[str, Any]:
+        per = [s["per_category"][c] for s in summaries]
+        return {"method": label, "category": c,
+                **{k: [p.get(k, math.nan) for p in per] for k in cat_keys}}  # fmt: skip
+
+    per_cat = [cat_row(lab, c, [v.summary for v in res[lab]]) for c in cats for lab in labels]
     for c in cats:
-        per_cat.append(
-            {
-                "method": TEACHER,
-                "category": c,
-                **{
-                    k: [t["per_category"][c].get(k, math.nan) for t in t_eval]
-                    for k in ("acc_5deg5cm", "trans_err_median_cm", "coord_rms")
-                },
-            }
-        )
+        per_cat.append(cat_row(TEACHER, c, t_eval))
         cent = [b["centroid"]["per_category"][c] for b in bounds]
         per_cat.append(
             {

@@ -288,14 +288,14 @@ def load_estimators(
     """One :class:`PoseEstimator` per requested (default: every trained) category,
     with the field of ``RUN/<cat>/<student>`` (None: each category's default field,
     :func:`~pipspose.pretrained.default_field`)."""
-    if student is None:  # each category's default; find_categories names an empty run
-        cats_any = {p.parent.parent.name for p in run.glob("*/*/checkpoint.pt")}
-        fields = {c: default_field(run, c) for c in sorted(cats_any)} or {
-            c: "student" for c in find_categories(run, "student")
-        }
+    if student is None:  # each category's default field
+        cats_any = sorted({p.parent.parent.name for p in run.glob("*/*/checkpoint.pt")})
+        fields = {c: default_field(run, c) for c in cats_any}
     else:
         fields = {c: student for c in find_categories(run, student)}
     trained = sorted(c for c, f in fields.items() if (run / c / f / "checkpoint.pt").is_file())
+    if not trained:
+        find_categories(run, student or "student")  # raises, naming the run and the fix
     cats = list(categories) if categories else trained
     unknown = [c for c in cats if c not in trained]
     if unknown:
